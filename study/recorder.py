@@ -275,11 +275,6 @@ class RoundRecorder:
             raise RecorderError(f"meta: missing {', '.join(missing)}")
         if not (math.isfinite(flush_interval_s) and flush_interval_s > 0):
             raise RecorderError(f"flush_interval_s: expected > 0, got {flush_interval_s!r}")
-        self.path = Path(path)
-        self._interval_ns = round(flush_interval_s * NS_PER_S)
-        self._file: IO[bytes] | None = open(self.path, "xb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library=f"zerog-handover/{versions()['zerog_handover']}")
         channels = dict(CHANNELS)
         for topic, schema in (extra_channels or {}).items():
             if topic in channels:
@@ -287,6 +282,17 @@ class RoundRecorder:
             if not isinstance(schema.get("title"), str):
                 raise RecorderError(f"extra_channels: {topic}: the schema needs a 'title' (its name)")
             channels[topic] = schema
+        full_meta = {**meta, "versions": meta.get("versions", versions())}
+        try:
+            encode_json(full_meta)
+        except (TypeError, ValueError) as exc:
+            raise RecorderError(f"meta: not JSON: {exc}") from None
+        # Every check is done: only now create the file (exclusively: an earlier attempt is kept).
+        self.path = Path(path)
+        self._interval_ns = round(flush_interval_s * NS_PER_S)
+        self._file: IO[bytes] | None = open(self.path, "xb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=f"zerog-handover/{versions()['zerog_handover']}")
         self._channels: dict[str, int] = {}
         for topic, schema in channels.items():
             schema_id = self._writer.register_schema(
@@ -298,7 +304,7 @@ class RoundRecorder:
         self._sequence = dict.fromkeys(self._channels, 0)
         self._pending = False
         self._next_flush_ns = self._interval_ns
-        self.log("/meta", 0.0, {**meta, "versions": meta.get("versions", versions())})
+        self.log("/meta", 0.0, full_meta)
         self.flush()  # schemas, channels and meta survive any later crash
 
     @property

@@ -59,6 +59,7 @@ import json
 import math
 import os
 import threading
+import weakref
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -238,7 +239,6 @@ class Participant:
         self.dir = pdir
         self.id = pdir.name
         self._clock = clock
-        self._lock_fd: int | None = lock_fd
         self._mutex = threading.RLock()
         session = load_session(pdir / SESSION_FILE)
         if session["participant"] != self.id:
@@ -273,6 +273,9 @@ class Participant:
             self._answers[answered.round_index] = answered
         if session.get("progress") != self._progress():
             self._write_session(session)  # a crash fell between an answer and its snapshot
+        # Last, once nothing can fail: closing the descriptor releases the flock, on close() or when
+        # a forgotten handle is garbage collected.
+        self._release = weakref.finalize(self, os.close, lock_fd)
 
     # -- life cycle -------------------------------------------------------------------------------
 
@@ -285,13 +288,11 @@ class Participant:
     def close(self) -> None:
         """Release the participant lock; the handle can no longer write."""
         with self._mutex:
-            if self._lock_fd is not None:
-                os.close(self._lock_fd)  # closing the descriptor releases the flock
-                self._lock_fd = None
+            self._release()  # runs once; later calls do nothing
 
     @property
     def closed(self) -> bool:
-        return self._lock_fd is None
+        return not self._release.alive
 
     # -- queries ----------------------------------------------------------------------------------
 

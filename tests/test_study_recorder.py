@@ -223,6 +223,9 @@ def test_bad_messages_are_rejected(tmp_path: Path) -> None:
     ]
     with pytest.raises(RecorderError, match="meta: missing seed"):
         RoundRecorder(tmp_path / "s.mcap", {k: v for k, v in META.items() if k != "seed"})
+    with pytest.raises(RecorderError, match="meta: not JSON"):
+        RoundRecorder(tmp_path / "s.mcap", {**META, "config": {"dt": float("nan")}})
+    assert not (tmp_path / "s.mcap").exists()  # rejected before the file is created
 
 
 def test_an_existing_file_is_never_overwritten(tmp_path: Path) -> None:

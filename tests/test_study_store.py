@@ -1,5 +1,6 @@
 """Participant store: layout, resume, attempts, rejection without side effects, durability, locking."""
 
+import gc
 import json
 import multiprocessing
 import os
@@ -249,6 +250,16 @@ def test_a_second_handle_is_refused_until_the_first_closes(tmp_path: Path) -> No
     with pytest.raises(StoreError, match="open for writing elsewhere"):
         store.open_participant("P01")
     p.close()
+    store.open_participant("P01").close()
+
+
+def test_a_forgotten_handle_releases_its_lock_when_collected(tmp_path: Path) -> None:
+    store = make_store(tmp_path)
+    p = store.create_participant("P01")
+    with pytest.raises(StoreError):
+        store.open_participant("P01")
+    del p
+    gc.collect()
     store.open_participant("P01").close()
 
 
