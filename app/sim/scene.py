@@ -1,0 +1,208 @@
+"""Scene assembly: scene.xml (Astrobee, bar, enclosure) plus the iCub hand from the icub-models package.
+
+The hand comes from ``<prefix>/share/iCub/robots/left_hand_mk3/model.urdf``; a right hand is its mirror
+image across the palm's x-z plane. It is attached as a free body whose palm follows the mocap body
+``hand_target`` through a soft weld (so contacts with the bar stay stable), and its 11 finger joints get
+position servos named ``hand/<joint>`` in ``ICUB_JOINTS`` order.
+
+Palm frame (both sides): fingers along +x, the palm faces -z, the thumb is at +y (right) or -y (left).
+Collision bits: hand geoms contype=2 conaffinity=4, so they touch only the bar (no self-contacts, which
+would cost a third of the step time and never matter for a handover).
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+import sysconfig
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from app.hand.frame import ICUB_JOINTS
+
+ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
+SCENE_XML = ASSETS_DIR / "scene.xml"
+ROBOT_XML = ASSETS_DIR / "astrobee.xml"
+
+HAND_PREFIX = "hand/"
+HAND_PALM_BODY = HAND_PREFIX + "palm_link"
+# Placeholder inertias in the URDF are 0.01 kg m^2 for 10 g links; we replace them by those of a
+# solid of the link's mass with this radius of gyration (m).
+_HAND_GYRATION_RADIUS_M = {"palm_link": 0.03}
+_FINGER_GYRATION_RADIUS_M = 0.008
+
+
+class AssetError(RuntimeError):
+    """An asset that cannot be found or compiled; the message names the file."""
+
+
+@dataclass(frozen=True, slots=True)
+class HandServo:
+    """Position servo gains of the iCub finger joints (N m/rad, N m s/rad) and the palm weld."""
+
+    kp: float = 0.4
+    kv: float = 0.004
+    joint_damping: float = 0.002
+    joint_armature: float = 1e-4
+    weld_timeconst_s: float = 0.02
+    weld_dampratio: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class SceneConfig:
+    """What to build: the hand's side (or no hand) and the physics step (s)."""
+
+    hand_side: Literal["left", "right"] | None = "right"
+    physics_dt_s: float = 0.001
+    servo: HandServo = HandServo()
+
+    def __post_init__(self) -> None:
+        if self.hand_side not in ("left", "right", None):
+            raise ValueError(f"hand_side: {self.hand_side!r} is not 'left', 'right' or None")
+        if not 0.0 < self.physics_dt_s <= 0.005:
+            raise ValueError(f"physics_dt_s: {self.physics_dt_s} s is outside (0, 0.005]")
+
+
+def icub_share_dir() -> Path:
+    """The folder the icub-models wheel installs (``<prefix>/share/iCub``)."""
+    candidates = [Path(sys.prefix) / "share" / "iCub", Path(sysconfig.get_path("data")) / "share" / "iCub"]
+    try:
+        import icub_models
+
+        candidates.append(Path(icub_models.get_models_path()).parent / "share" / "iCub")
+    except Exception:  # noqa: BLE001 - the package layout varies between releases; paths above suffice
+        pass
+    for c in candidates:
+        if (c / "robots" / "left_hand_mk3" / "model.urdf").is_file():
+            return c
+    raise AssetError(
+        "icub-models is not installed: no share/iCub/robots/left_hand_mk3/model.urdf under "
+        + ", ".join(str(c) for c in candidates)
+    )
+
+
+def _mirror_quat(q: np.ndarray) -> np.ndarray:
+    """Quaternion of M R M with M = diag(1, -1, 1) (reflection across the x-z plane)."""
+    w, x, y, z = q
+    return np.array([w, -x, y, -z])
+
+
+def _mirror_spec(spec: mujoco.MjSpec) -> None:
+    """Reflect every body, joint, geom and mesh of ``spec`` across the x-z plane, in place."""
+    m = np.array([1.0, -1.0, 1.0])
+    for body in spec.bodies:
+        if body.name == "world":
+            continue
+        body.pos = np.asarray(body.pos) * m
+        body.quat = _mirror_quat(np.asarray(body.quat))
+        body.ipos = np.asarray(body.ipos) * m
+        body.iquat = _mirror_quat(np.asarray(body.iquat))
+    for joint in spec.joints:
+        ax = np.asarray(joint.axis)
+        joint.axis = np.array([-ax[0], ax[1], -ax[2]])  # rotation axis maps to -M a
+        joint.pos = np.asarray(joint.pos) * m
+    for geom in spec.geoms:
+        geom.pos = np.asarray(geom.pos) * m
+        geom.quat = _mirror_quat(np.asarray(geom.quat))
+    for mesh in spec.meshes:
+        mesh.scale = np.asarray(mesh.scale) * m  # MuJoCo flips the face winding for a negative scale
+
+
+@lru_cache(maxsize=4)
+def _hand_urdf(side: str) -> str:
+    root = icub_share_dir()
+    path = root / "robots" / "left_hand_mk3" / "model.urdf"
+    text = path.read_text(encoding="utf-8")
+    text = text.replace("package://iCub/", str(root.resolve()) + "/")
+    text = re.sub(r"<gazebo>.*?</gazebo>", "", text, flags=re.S)
+    text = re.sub(
+        r"(<robot[^>]*>)",
+        r'\1<mujoco><compiler discardvisual="false" fusestatic="false" strippath="false"/></mujoco>',
+        text,
+        count=1,
+    )
+    return text
+
+
+def load_hand_spec(side: Literal["left", "right"], servo: HandServo) -> mujoco.MjSpec:
+    """The iCub hand as an MjSpec: names without the ``l_hand_`` prefix, a free palm, sane inertias."""
+    try:
+        spec = mujoco.MjSpec.from_string(_hand_urdf(side))
+    except ValueError as exc:
+        raise AssetError(f"{icub_share_dir()}/robots/left_hand_mk3/model.urdf: {exc}") from None
+    for el in [*spec.bodies, *spec.joints, *spec.geoms]:
+        if el.name:
+            el.name = el.name.replace("l_hand_", "")
+    for body in spec.bodies:
+        if body.name == "world":
+            continue
+        r = _HAND_GYRATION_RADIUS_M.get(body.name, _FINGER_GYRATION_RADIUS_M)
+        body.fullinertia = np.full(6, np.nan)  # use diag inertia instead of the URDF's full one
+        body.inertia = np.full(3, body.mass * r * r)
+        body.iquat = np.array([1.0, 0.0, 0.0, 0.0])
+        body.explicitinertial = True
+    for joint in spec.joints:
+        joint.damping = np.array([servo.joint_damping, 0.0, 0.0])
+        joint.armature = servo.joint_armature
+    for geom in spec.geoms:
+        if geom.contype == 0 and geom.conaffinity == 0:
+            geom.group = 1  # visual
+            geom.rgba = (
+                np.array([0.93, 0.78, 0.66, 1.0]) if side == "right" else np.array([0.9, 0.76, 0.64, 1])
+            )
+        else:
+            geom.group = 3
+            geom.contype = 2
+            geom.conaffinity = 4
+            geom.condim = 4
+            geom.friction = np.array([1.2, 0.02, 0.001])
+            geom.solref = np.array([0.004, 1.0])
+            geom.rgba = np.array([0.5, 0.5, 0.5, 0.0])
+    if side == "right":
+        _mirror_spec(spec)
+    palm = spec.body("palm_link")
+    palm.add_freejoint(name="root")
+    return spec
+
+
+def build_spec(cfg: SceneConfig = SceneConfig(), scene_xml: Path = SCENE_XML) -> mujoco.MjSpec:
+    """The full scene as an MjSpec (compile it with ``.compile()``)."""
+    try:
+        spec = mujoco.MjSpec.from_file(str(scene_xml))
+    except ValueError as exc:
+        raise AssetError(f"{scene_xml}: {exc}") from None
+    spec.option.timestep = cfg.physics_dt_s
+    if cfg.hand_side is not None:
+        hand = load_hand_spec(cfg.hand_side, cfg.servo)
+        frame = spec.worldbody.add_frame(pos=[0.35, 0.0, -0.1])
+        spec.attach(hand, prefix=HAND_PREFIX, frame=frame)
+        weld = spec.add_equality(
+            type=mujoco.mjtEq.mjEQ_WELD,
+            name="hand_follow",
+            name1="hand_target",
+            name2=HAND_PALM_BODY,
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+        )
+        weld.data = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0], dtype=float)  # identity relpose
+        weld.solref = np.array([cfg.servo.weld_timeconst_s, cfg.servo.weld_dampratio])
+        for jname in ICUB_JOINTS:
+            full = HAND_PREFIX + jname
+            lo, hi = spec.joint(full).range
+            act = spec.add_actuator(name=full, target=full, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            act.set_to_position(kp=cfg.servo.kp, kv=cfg.servo.kv)
+            act.ctrlrange = np.array([lo, hi])
+    return spec
+
+
+def build_model(cfg: SceneConfig = SceneConfig(), scene_xml: Path = SCENE_XML) -> mujoco.MjModel:
+    """Compile the scene; errors name the asset."""
+    spec = build_spec(cfg, scene_xml)
+    try:
+        return spec.compile()
+    except ValueError as exc:
+        raise AssetError(f"{scene_xml} (with the iCub hand): {exc}") from None

@@ -1,0 +1,238 @@
+"""The World owns one MuJoCo model and data: named state accessors, actuation, stepping.
+
+Only the simulation loop calls into a World; UI threads never do (they enqueue commands).
+Frames: world z up (MuJoCo's); poses are named frame-first (p_world_site, q_world_base, wxyz).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from app.control.model import ARM_JOINTS, RobotState
+from app.hand.frame import ICUB_JOINTS
+from app.sim.scene import HAND_PALM_BODY, HAND_PREFIX, SceneConfig, build_model
+from app.transforms import F64
+
+SIGNAL_OFF = np.array([0.25, 0.25, 0.25, 1.0])
+SIGNAL_COLORS: dict[str, F64] = {
+    "ready": np.array([0.1, 1.0, 0.25, 1.0]),  # green: the robot is ready for the handover
+    "failure": np.array([1.0, 0.15, 0.1, 1.0]),  # red: the transfer failed, try again
+}
+GRIPPER_OPEN_RAD = 0.0
+GRIPPER_CLOSED_RAD = 1.25
+
+
+class World:
+    """One simulated scene. ``t`` is simulation time in seconds."""
+
+    def __init__(self, cfg: SceneConfig | None = None, model: mujoco.MjModel | None = None) -> None:
+        cfg = cfg or SceneConfig()
+        self.cfg = cfg
+        self.m = model if model is not None else build_model(cfg)
+        self.d = mujoco.MjData(self.m)
+        m = self.m
+        self.has_hand = cfg.hand_side is not None
+        jnt = m.joint("astrobee_root")
+        self._base_qadr = int(jnt.qposadr[0])
+        self._base_vadr = int(jnt.dofadr[0])
+        self._arm_qadr = np.array([m.joint(j).qposadr[0] for j in ARM_JOINTS])
+        self._arm_vadr = np.array([m.joint(j).dofadr[0] for j in ARM_JOINTS])
+        self._finger_qadr = int(m.joint("finger_left_joint").qposadr[0])
+        # RobotState is a slice of qpos/qvel: the arm joints must follow the root joint directly
+        if list(self._arm_qadr) != [self._base_qadr + 7, self._base_qadr + 8] or list(self._arm_vadr) != [
+            self._base_vadr + 6,
+            self._base_vadr + 7,
+        ]:
+            raise ValueError("scene: the arm joints must directly follow astrobee_root in the model")
+        self.base_body = m.body("astrobee").id
+        self.gripper_body = m.body("arm_distal").id
+        self.grasp_site = m.site("grasp_site").id
+        self.bar_body = m.body("bar").id
+        bar_j = m.joint("bar_root")
+        self._bar_qadr = int(bar_j.qposadr[0])
+        self._bar_vadr = int(bar_j.dofadr[0])
+        self._pad_geoms = (m.geom("finger_left_pad").id, m.geom("finger_right_pad").id)
+        self.signal_geom = m.geom("signal_light").id
+        self._act_base = np.array(
+            [m.actuator(n).id for n in ("base_fx", "base_fy", "base_fz", "base_tx", "base_ty", "base_tz")]
+        )
+        self._act_arm = np.array([m.actuator(n).id for n in ("arm_proximal_motor", "arm_distal_motor")])
+        self._act_gripper = m.actuator("gripper").id
+        if list(self._act_base) != list(range(6)) or list(self._act_arm) != [6, 7]:
+            raise ValueError("scene: the base and arm motors must be the first eight actuators")
+        self._eq_arm_locks = np.array([m.equality("arm_proximal_lock").id, m.equality("arm_distal_lock").id])
+        self._qfrc_ext = np.zeros(m.nv)
+        self.f_ext_world = np.zeros(6)  # last external wrench applied at the grasp site (N, N m)
+        if self.has_hand:
+            self.hand_body = m.body(HAND_PALM_BODY).id
+            self._hand_mocap = int(m.body_mocapid[m.body("hand_target").id])
+            self._act_hand = np.array([m.actuator(HAND_PREFIX + j).id for j in ICUB_JOINTS])
+            hj = m.joint(HAND_PREFIX + "root")
+            self._hand_qadr = int(hj.qposadr[0])
+            self._hand_vadr = int(hj.dofadr[0])
+        self.signal: str | None = None
+        mujoco.mj_forward(self.m, self.d)
+
+    # ---- time and stepping ---------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulation time (s)."""
+        return float(self.d.time)
+
+    @property
+    def dt(self) -> float:
+        """Physics step (s)."""
+        return float(self.m.opt.timestep)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps, applying the current external force each step."""
+        d = self.d
+        for _ in range(n):
+            d.qfrc_applied[:] = self._qfrc_ext
+            mujoco.mj_step(self.m, d)
+
+    def forward(self) -> None:
+        """Recompute positions and velocities derived quantities without stepping."""
+        mujoco.mj_forward(self.m, self.d)
+
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warnings raised so far, by name (empty when there were none)."""
+        out = {}
+        for i, w in enumerate(self.d.warning):
+            if w.number:
+                out[mujoco.mjtWarning(i).name] = int(w.number)
+        return out
+
+    # ---- robot --------------------------------------------------------------------------------------
+    def robot_state(self) -> RobotState:
+        """Base pose and velocity (MuJoCo's free-joint conventions) and arm joints, copied."""
+        a, b = self._base_qadr, self._base_vadr
+        return RobotState(self.d.qpos[a : a + 9].copy(), self.d.qvel[b : b + 8].copy())
+
+    def robot_state_view(self) -> RobotState:
+        """Like robot_state, but views into MjData (no copy): valid until the next step."""
+        a, b = self._base_qadr, self._base_vadr
+        return RobotState(self.d.qpos[a : a + 9], self.d.qvel[b : b + 8])
+
+    def set_robot_pose(self, p_world: F64, q_world: F64, q_arm: F64 | None = None) -> None:
+        """Teleport the robot (at rest); for resets only."""
+        a, b = self._base_qadr, self._base_vadr
+        self.d.qpos[a : a + 3] = p_world
+        self.d.qpos[a + 3 : a + 7] = q_world
+        self.d.qvel[b : b + 6] = 0.0
+        if q_arm is not None:
+            self.d.qpos[self._arm_qadr] = q_arm
+            self.d.qvel[self._arm_vadr] = 0.0
+            for k, eq in enumerate(self._eq_arm_locks):
+                self.m.eq_data[eq, 0] = q_arm[k]
+        mujoco.mj_forward(self.m, self.d)
+
+    def set_base_wrench(self, wrench_body: F64) -> None:
+        """Body-frame force (N) and torque (N m) at the centre of mass, through the six base motors."""
+        self.d.ctrl[self._act_base] = wrench_body
+
+    def apply_control(self, tau: F64) -> None:
+        """A controller's generalized force: body wrench (6,) then, if given, arm torques (N, N m)."""
+        ctrl = self.d.ctrl
+        ctrl[0:6] = tau[0:6]
+        if tau.shape[0] > 6:
+            ctrl[6:8] = tau[6:8]
+
+    def set_arm_torque(self, tau_nm: F64) -> None:
+        """Arm joint torques (N m); effective only while the arm is unlocked."""
+        self.d.ctrl[self._act_arm] = tau_nm
+
+    def set_arm_locked(self, locked: bool) -> None:
+        """Paper mode locks the arm joints at their current angles (equality constraints)."""
+        if locked:
+            for k, eq in enumerate(self._eq_arm_locks):
+                self.m.eq_data[eq, 0] = self.d.qpos[self._arm_qadr[k]]
+        self.d.eq_active[self._eq_arm_locks] = 1 if locked else 0
+
+    def set_gripper(self, target_rad: float) -> None:
+        """Finger angle command (0 open .. 1.25 closed), a position servo with limited force."""
+        self.d.ctrl[self._act_gripper] = float(np.clip(target_rad, GRIPPER_OPEN_RAD, GRIPPER_CLOSED_RAD))
+
+    @property
+    def finger_angle(self) -> float:
+        """Measured finger angle (rad), 0 fully open."""
+        return float(self.d.qpos[self._finger_qadr])
+
+    def gripper_aperture(self) -> float:
+        """Clear opening between the two finger pads (m): their signed distance, what a bar must pass."""
+        g1, g2 = self._pad_geoms
+        return float(mujoco.mj_geomDistance(self.m, self.d, g1, g2, 0.2, None))
+
+    def site_pose(self, site: int | None = None) -> tuple[F64, F64]:
+        """Position (m) and rotation matrix of a site (default the grasp site) in the world frame."""
+        s = self.grasp_site if site is None else site
+        return self.d.site_xpos[s].copy(), self.d.site_xmat[s].reshape(3, 3).copy()
+
+    def site_velocity(self, site: int | None = None) -> F64:
+        """[linear, angular] velocity (m/s, rad/s) of a site in the world frame."""
+        s = self.grasp_site if site is None else site
+        out = np.zeros(6)
+        mujoco.mj_objectVelocity(self.m, self.d, mujoco.mjtObj.mjOBJ_SITE, s, out, 0)
+        return np.concatenate([out[3:6], out[0:3]])
+
+    def apply_grasp_force(self, force_world: F64, torque_world: F64 | None = None) -> None:
+        """External force (N) at the grasp site, world frame, held until changed (the paper's f_ext)."""
+        tq = np.zeros(3) if torque_world is None else np.asarray(torque_world, dtype=float)
+        f = np.asarray(force_world, dtype=float)
+        self.f_ext_world = np.concatenate([f, tq])
+        self._qfrc_ext[:] = 0.0
+        if np.any(f) or np.any(tq):
+            mujoco.mj_applyFT(
+                self.m, self.d, f, tq, self.d.site_xpos[self.grasp_site], self.gripper_body, self._qfrc_ext
+            )
+
+    # ---- signal light -------------------------------------------------------------------------------
+    def set_signal(self, kind: str | None) -> None:
+        """Switch the flashlight: None (off) or one of SIGNAL_COLORS."""
+        if kind is not None and kind not in SIGNAL_COLORS:
+            raise ValueError(f"signal: unknown {kind!r}; choose one of {', '.join(SIGNAL_COLORS)} or None")
+        self.signal = kind
+        self.m.geom_rgba[self.signal_geom] = SIGNAL_OFF if kind is None else SIGNAL_COLORS[kind]
+
+    # ---- bar ----------------------------------------------------------------------------------------
+    def bar_pose(self) -> tuple[F64, F64]:
+        """Bar centre position (m) and wxyz orientation in the world frame."""
+        a = self._bar_qadr
+        return self.d.qpos[a : a + 3].copy(), self.d.qpos[a + 3 : a + 7].copy()
+
+    def bar_velocity(self) -> F64:
+        """Bar linear velocity in the world frame (m/s)."""
+        b = self._bar_vadr
+        return self.d.qvel[b : b + 3].copy()
+
+    def set_bar_pose(self, p_world: F64, q_world: F64) -> None:
+        """Teleport the bar (at rest); for resets only."""
+        a, b = self._bar_qadr, self._bar_vadr
+        self.d.qpos[a : a + 3] = p_world
+        self.d.qpos[a + 3 : a + 7] = q_world
+        self.d.qvel[b : b + 6] = 0.0
+        mujoco.mj_forward(self.m, self.d)
+
+    # ---- hand ---------------------------------------------------------------------------------------
+    def set_hand_target(self, p_world: F64, q_world: F64) -> None:
+        """Pose the palm should follow (the soft weld pulls it there)."""
+        self.d.mocap_pos[self._hand_mocap] = p_world
+        self.d.mocap_quat[self._hand_mocap] = q_world
+
+    def set_hand_fingers(self, q_rad: F64) -> None:
+        """iCub finger joint targets (rad, ICUB_JOINTS order), clipped to the joint limits by MuJoCo."""
+        self.d.ctrl[self._act_hand] = q_rad
+
+    def hand_pose(self) -> tuple[F64, F64]:
+        """Palm position (m) and wxyz orientation in the world frame."""
+        return self.d.xpos[self.hand_body].copy(), self.d.xquat[self.hand_body].copy()
+
+    def set_hand_pose(self, p_world: F64, q_world: F64) -> None:
+        """Teleport the hand and its target (at rest); for resets only."""
+        a, b = self._hand_qadr, self._hand_vadr
+        self.d.qpos[a : a + 3] = p_world
+        self.d.qpos[a + 3 : a + 7] = q_world
+        self.d.qvel[b : b + 6] = 0.0
+        self.set_hand_target(p_world, q_world)
+        mujoco.mj_forward(self.m, self.d)

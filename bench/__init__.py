@@ -1,0 +1,1 @@
+"""Benchmarks. Each ``bench_*.py`` module has ``run() -> list[Row]``; ``python -m bench`` runs them all."""
