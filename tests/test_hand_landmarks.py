@@ -69,8 +69,8 @@ def test_palm_geometry_matches_a_right_hand() -> None:
         assert thumb[1] > 0.0  # right hand: the thumb (its MCP joint) is at +y of the palm frame
         if f.fingers[J["index_proximal_joint"]] + f.fingers[J["index_distal_joint"]] > 1.5:
             curled += 1
-            tip = (f.keypoints_world[8] - f.p_world_palm) @ R
-            assert tip[2] < -0.01  # a curled index finger is on the palm side
+            tip = (f.keypoints_world[8] - f.keypoints_world[5]) @ R
+            assert tip[2] < -0.01  # a curled index finger bends to the palm side of its knuckle
     assert curled > 20
 
 
