@@ -10,8 +10,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.hand import ICUB_JOINTS, ICUB_LOWER, ICUB_UPPER, HandConfig, LandmarkConfig, TrackError
-from app.hand import open_source, track_info
+from app.hand import (
+    ICUB_JOINTS,
+    ICUB_LOWER,
+    ICUB_UPPER,
+    HandConfig,
+    LandmarkConfig,
+    TrackError,
+    open_source,
+    track_info,
+)
 from app.hand.frame import HandFrame
 from app.hand.landmarks import read_landmark_recording
 from app.transforms import mat_from_quat
@@ -129,7 +137,9 @@ def test_left_hand_kept_left_is_the_mirror_image(tmp_path: Path) -> None:
         assert fl.side == "left"
         np.testing.assert_allclose(fl.p_world_palm, m @ fr.p_world_palm, atol=1e-9)
         # Same palm axes convention on both hands (x fingers, z = -normal): R_left = M R_right M.
-        np.testing.assert_allclose(mat_from_quat(fl.q_world_palm), m @ mat_from_quat(fr.q_world_palm) @ m, atol=1e-9)
+        np.testing.assert_allclose(
+            mat_from_quat(fl.q_world_palm), m @ mat_from_quat(fr.q_world_palm) @ m, atol=1e-9
+        )
         np.testing.assert_allclose(fl.fingers, fr.fingers, atol=1e-9)
 
 

@@ -11,8 +11,16 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from app.hand import ICUB_JOINTS, ICUB_LOWER, ICUB_UPPER, FilterConfig, HandConfig, TrackError
-from app.hand import open_source, track_info
+from app.hand import (
+    ICUB_JOINTS,
+    ICUB_LOWER,
+    ICUB_UPPER,
+    FilterConfig,
+    HandConfig,
+    TrackError,
+    open_source,
+    track_info,
+)
 from app.hand.frame import HandFrame
 from app.hand.leap import read_leap_recording
 from app.hand.lzdecode import decompress_from_base64

@@ -97,7 +97,10 @@ def receive(src: LeapWebSocketSource | LandmarkSocketSource, n: int) -> list[Han
 
 
 def test_leap_client_yields_the_replay_frames(pinch_frames: list[dict[str, Any]]) -> None:
-    with LeapServer(pinch_frames) as server, LeapWebSocketSource(f"ws://127.0.0.1:{server.port}/v6.json") as src:
+    with (
+        LeapServer(pinch_frames) as server,
+        LeapWebSocketSource(f"ws://127.0.0.1:{server.port}/v6.json") as src,
+    ):
         got = receive(src, len(pinch_frames))
         assert src.latest() is got[-1]
         assert src.service_info["version"] == 6
@@ -106,7 +109,10 @@ def test_leap_client_yields_the_replay_frames(pinch_frames: list[dict[str, Any]]
 
 
 def test_leap_client_on_the_grip_recording(grip_frames: list[dict[str, Any]]) -> None:
-    with LeapServer(grip_frames) as server, LeapWebSocketSource(f"ws://127.0.0.1:{server.port}/v6.json") as src:
+    with (
+        LeapServer(grip_frames) as server,
+        LeapWebSocketSource(f"ws://127.0.0.1:{server.port}/v6.json") as src,
+    ):
         got = receive(src, len(grip_frames))
     assert_same(got, replay(GRIP))
     assert not all(f.tracked for f in got)

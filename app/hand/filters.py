@@ -31,7 +31,7 @@ class OneEuroConfig:
     """One Euro parameters: min_cutoff_hz (Hz), beta (Hz per unit/s of speed), d_cutoff_hz (Hz)."""
 
     min_cutoff_hz: float = 1.5
-    beta: float = 10.0
+    beta: float = 4.0
     d_cutoff_hz: float = 1.0
 
     def __post_init__(self) -> None:
@@ -152,7 +152,7 @@ class FilterConfig:
     enabled: False passes measurements through unfiltered (the dropout logic still applies).
     """
 
-    position: OneEuroConfig = field(default_factory=lambda: OneEuroConfig(1.5, 10.0, 1.0))
+    position: OneEuroConfig = field(default_factory=lambda: OneEuroConfig(1.5, 4.0, 1.0))
     orientation: OneEuroConfig = field(default_factory=lambda: OneEuroConfig(1.5, 0.5, 1.0))
     fingers: OneEuroConfig = field(default_factory=lambda: OneEuroConfig(2.0, 0.5, 1.0))
     hold_s: float = 0.15
