@@ -177,6 +177,13 @@ def build_spec(cfg: SceneConfig = SceneConfig(), scene_xml: Path = SCENE_XML) ->
     except ValueError as exc:
         raise AssetError(f"{scene_xml}: {exc}") from None
     spec.option.timestep = cfg.physics_dt_s
+    # grasp assist of the robot (see World.update_grasps): off until the pads close on the bar
+    grasp_robot = spec.add_equality(
+        type=mujoco.mjtEq.mjEQ_WELD, name="grasp_robot", name1="arm_distal", name2="bar",
+        objtype=mujoco.mjtObj.mjOBJ_BODY,
+    )
+    grasp_robot.active = False
+    grasp_robot.solref = np.array([0.01, 1.0])
     if cfg.hand_side is not None:
         hand = load_hand_spec(cfg.hand_side, cfg.servo)
         frame = spec.worldbody.add_frame(pos=[0.35, 0.0, -0.1])
@@ -190,6 +197,12 @@ def build_spec(cfg: SceneConfig = SceneConfig(), scene_xml: Path = SCENE_XML) ->
         )
         weld.data = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0], dtype=float)  # identity relpose
         weld.solref = np.array([cfg.servo.weld_timeconst_s, cfg.servo.weld_dampratio])
+        grasp_hand = spec.add_equality(
+            type=mujoco.mjtEq.mjEQ_WELD, name="grasp_hand", name1=HAND_PALM_BODY, name2="bar",
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+        )
+        grasp_hand.active = False
+        grasp_hand.solref = np.array([0.01, 1.0])
         for jname in ICUB_JOINTS:
             full = HAND_PREFIX + jname
             lo, hi = spec.joint(full).range

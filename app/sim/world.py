@@ -12,7 +12,7 @@ import numpy as np
 from app.control.model import ARM_JOINTS, RobotState
 from app.hand.frame import ICUB_JOINTS
 from app.sim.scene import HAND_PALM_BODY, HAND_PREFIX, SceneConfig, build_model
-from app.transforms import F64
+from app.transforms import F64, quat_from_mat
 
 SIGNAL_OFF = np.array([0.25, 0.25, 0.25, 1.0])
 SIGNAL_COLORS: dict[str, F64] = {
@@ -72,6 +72,21 @@ class World:
             self._hand_qadr = int(hj.qposadr[0])
             self._hand_vadr = int(hj.dofadr[0])
         self.signal: str | None = None
+        # grasp assist (see update_grasps): which geoms belong to whom, for contact classification
+        self._eq_grasp_robot = m.equality("grasp_robot").id
+        self._bar_geom = m.geom("bar_collision").id
+        self._pad_bodies = (m.body("finger_left").id, m.body("finger_right").id)
+        body_owner = np.zeros(m.nbody, dtype=np.int8)  # 0 other, 1 robot finger L, 2 finger R, 3 hand
+        body_owner[self._pad_bodies[0]] = 1
+        body_owner[self._pad_bodies[1]] = 2
+        if self.has_hand:
+            self._eq_grasp_hand = m.equality("grasp_hand").id
+            for b in range(m.nbody):
+                if m.body(b).name.startswith(HAND_PREFIX):
+                    body_owner[b] = 3
+        self._geom_owner = body_owner[m.geom_bodyid]
+        self.robot_holding = False
+        self.hand_holding = False
         mujoco.mj_forward(self.m, self.d)
 
     # ---- time and stepping ---------------------------------------------------------------------------
@@ -186,6 +201,86 @@ class World:
             mujoco.mj_applyFT(
                 self.m, self.d, f, tq, self.d.site_xpos[self.grasp_site], self.gripper_body, self._qfrc_ext
             )
+
+    # ---- grasp assist ---------------------------------------------------------------------------------
+    def bar_contacts(self) -> tuple[bool, bool, int, float]:
+        """Contacts with the bar now: (left pad, right pad, number of hand bodies, total normal force N)."""
+        d = self.d
+        n = d.ncon
+        if n == 0:
+            return False, False, 0, 0.0
+        geoms = d.contact.geom[:n]
+        bar = self._bar_geom
+        left = right = False
+        hand_bodies: set[int] = set()
+        force = 0.0
+        f6 = np.zeros(6)
+        for i in range(n):
+            g1, g2 = int(geoms[i, 0]), int(geoms[i, 1])
+            if g1 == bar:
+                other = g2
+            elif g2 == bar:
+                other = g1
+            else:
+                continue
+            owner = self._geom_owner[other]
+            if owner == 1:
+                left = True
+            elif owner == 2:
+                right = True
+            elif owner == 3:
+                hand_bodies.add(int(self.m.geom_bodyid[other]))
+            else:
+                continue
+            mujoco.mj_contactForce(self.m, d, i, f6)
+            force += abs(float(f6[0]))
+        return left, right, len(hand_bodies), force
+
+    def update_grasps(self, gripper_closing: bool, hand_grab: float) -> None:
+        """Grasp assist: weld the bar to a holder that really closed on it, release when it opens.
+
+        The robot holds the bar once its gripper is commanded closed and both finger pads touch the bar;
+        the hand once its grab strength is >= 0.5 and at least two of its links touch the bar. Each weld
+        is released as soon as its holder opens (gripper command open, grab < 0.35). Contacts stay
+        real: the weld only removes slip, which friction alone cannot hold reliably with the soft,
+        mesh-based iCub fingers.
+        """
+        left, right, n_hand, _ = self.bar_contacts()
+        d = self.d
+        if self.robot_holding and not gripper_closing:
+            self.robot_holding = False
+            d.eq_active[self._eq_grasp_robot] = 0
+        elif not self.robot_holding and gripper_closing and left and right:
+            self._engage(self._eq_grasp_robot, self.gripper_body)
+            self.robot_holding = True
+        if self.has_hand:
+            if self.hand_holding and hand_grab < 0.35:
+                self.hand_holding = False
+                d.eq_active[self._eq_grasp_hand] = 0
+            elif not self.hand_holding and hand_grab >= 0.5 and n_hand >= 2:
+                self._engage(self._eq_grasp_hand, self.hand_body)
+                self.hand_holding = True
+
+    def _engage(self, eq: int, holder_body: int) -> None:
+        """Activate a weld holding the bar at its current pose relative to ``holder_body``."""
+        d, m = self.d, self.m
+        R1 = d.xmat[holder_body].reshape(3, 3)
+        R2 = d.xmat[self.bar_body].reshape(3, 3)
+        m.eq_data[eq, 0:3] = 0.0
+        m.eq_data[eq, 3:6] = R1.T @ (d.xpos[self.bar_body] - d.xpos[holder_body])
+        m.eq_data[eq, 6:10] = quat_from_mat(R1.T @ R2)
+        m.eq_data[eq, 10] = 1.0
+        d.eq_active[eq] = 1
+
+    def hold_bar_in_hand(self) -> None:
+        """Start with the bar already held by the hand (human-to-robot rounds)."""
+        self._engage(self._eq_grasp_hand, self.hand_body)
+        self.hand_holding = True
+
+    def hold_bar_in_gripper(self) -> None:
+        """Start with the bar already held by the robot."""
+        self._engage(self._eq_grasp_robot, self.gripper_body)
+        self.robot_holding = True
 
     # ---- signal light -------------------------------------------------------------------------------
     def set_signal(self, kind: str | None) -> None:

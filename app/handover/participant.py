@@ -1,0 +1,254 @@
+"""A virtual participant: a parametric reach-grasp-pull (or offer-release) hand motion with noise.
+
+It is reactive: it watches what a person would see (the robot's flashlight, the bar, who holds it)
+and moves the iCub hand accordingly, producing HandFrames in the world frame. Recorded once, its
+frames become fixed tracks (``data/tracks/``) that replay without any device.
+
+Grasp geometry (right hand): the palm faces -y (the participant's left), the fingers point at the
+robot (-x), the thumb up (+z), so the fingers wrap the vertical bar. The bar's axis sits 0.02 m in
+front of the palm and 0.02 m along the fingers from the knuckles (``GRASP_IN_PALM``); the hand holds
+the bar's upper half (0.06 m above its centre), the robot its lower half.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from app.hand.frame import HandFrame
+from app.hand.retarget import RetargetConfig, synergy_fingers
+from app.handover.config import Task
+from app.transforms import F64, quat_from_mat
+
+Variant = Literal["normal", "never_take", "let_go", "place_outside_first"]
+VARIANTS: tuple[Variant, ...] = ("normal", "never_take", "let_go", "place_outside_first")
+
+R_WORLD_PALM = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]).T.T  # columns x, y, z
+R_WORLD_PALM = np.column_stack([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+Q_WORLD_PALM = quat_from_mat(R_WORLD_PALM)
+GRASP_IN_PALM = np.array([0.02, 0.0, -0.02])  # bar axis point in the palm frame (m)
+HAND_GRIP_ON_BAR = 0.06  # m above the bar's centre, along its axis
+
+
+@dataclass(frozen=True)
+class ParticipantParams:
+    """How this virtual person behaves. Speeds m/s, times s, offsets m."""
+
+    variant: Variant = "normal"
+    reaction_s: float = 0.7
+    reach_speed: float = 0.2
+    pull_speed: float = 0.15
+    pull_distance: float = 0.25
+    grasp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    close_s: float = 0.4
+    rest: tuple[float, float, float] = (0.38, 0.12, 0.05)
+    outside_offset_y: float = 0.052  # first placement beside the gripper (place_outside_first)
+
+    @staticmethod
+    def sample(rng: np.random.Generator, variant: Variant = "normal") -> ParticipantParams:
+        """A person drawn at random: reaction, speeds and grasp precision vary between people."""
+        return ParticipantParams(
+            variant=variant,
+            reaction_s=float(rng.uniform(0.4, 1.2)),
+            reach_speed=float(rng.uniform(0.15, 0.25)),
+            pull_speed=float(rng.uniform(0.1, 0.2)),
+            pull_distance=float(rng.uniform(0.2, 0.3)),
+            grasp_offset=tuple(float(v) for v in rng.normal(0.0, 0.002, 3)),  # type: ignore[arg-type]
+            close_s=float(rng.uniform(0.3, 0.6)),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class WorldView:
+    """What the participant sees: time (s), the flashlight, the bar (centre m, unit axis), who holds it."""
+
+    t_s: float
+    signal: str | None
+    bar_p: F64
+    bar_axis: F64
+    robot_holding: bool
+    hand_holding: bool
+
+
+def palm_for_bar_point(b: F64, offset: F64 | None = None) -> F64:
+    """Palm position (world) that puts the bar point ``b`` at the grasp point of the hand."""
+    g = GRASP_IN_PALM if offset is None else GRASP_IN_PALM + offset
+    return b - R_WORLD_PALM @ g
+
+
+@dataclass
+class _Move:
+    p0: F64
+    p1: F64
+    t0: float
+    T: float
+
+    def at(self, t: float) -> tuple[F64, bool]:
+        if self.T <= 0:
+            return self.p1, True
+        u = min(max((t - self.t0) / self.T, 0.0), 1.0)
+        u = u * u * (3 - 2 * u)
+        return self.p0 + u * (self.p1 - self.p0), t >= self.t0 + self.T
+
+
+class VirtualParticipant:
+    """Reactive virtual participant for one round of ``task``; call ``frame`` once per control step."""
+
+    def __init__(self, task: Task, params: ParticipantParams | None = None, rng: np.random.Generator | None = None,
+                 tremor_m: float = 0.0005) -> None:
+        self.task = task
+        self.p = params or ParticipantParams()
+        self.rng = rng or np.random.default_rng(0)
+        self.tremor_m = tremor_m
+        self.retarget = RetargetConfig()
+        self.stage = "wait_signal"
+        self.pos = np.array(self.p.rest, dtype=float)
+        self.grab = 0.0 if task == "r2h" else 1.0
+        self._move: _Move | None = None
+        self._t_stage = 0.0
+        self._attempt = 0
+        self._gives_first = task in ("h2r", "collab")
+        self._grab_target = self.grab
+
+    # ---- start pose ---------------------------------------------------------------------------------
+    def start_pose(self) -> tuple[F64, F64, F64]:
+        """(palm position, palm wxyz, bar centre) at the start; the bar is None-equivalent for r2h."""
+        bar_c = np.array([0.22, 0.0, 0.0])
+        if self._gives_first:
+            self.pos = palm_for_bar_point(bar_c + np.array([0, 0, HAND_GRIP_ON_BAR]))
+        return self.pos.copy(), Q_WORLD_PALM.copy(), bar_c
+
+    # ---- behaviour ----------------------------------------------------------------------------------
+    def _go(self, stage: str, t: float) -> None:
+        self.stage = stage
+        self._t_stage = t
+
+    def _move_to(self, target: F64, t: float, speed: float) -> None:
+        d = float(np.linalg.norm(target - self.pos))
+        self._move = _Move(self.pos.copy(), np.asarray(target, dtype=float).copy(), t, 1.5 * d / max(speed, 1e-3))
+
+    def _moving(self, t: float) -> bool:
+        """Advance the current move; True while it lasts."""
+        if self._move is None:
+            return False
+        self.pos, done = self._move.at(t)
+        if done:
+            self._move = None
+        return not done
+
+    def frame(self, v: WorldView) -> HandFrame:
+        """The hand this step (world frame)."""
+        t = v.t_s
+        moving = self._moving(t)
+        if not moving:
+            if self._gives_first and self.stage in ("wait_signal", "offer", "retry", "wait_robot", "let_go_bar",
+                                                       "back_off"):
+                self._giving_step(v, t)
+            else:
+                self._taking_step(v, t)
+        # fingers follow the grab target at a finite speed (a person closes in a few tenths of a second)
+        rate = 1.0 / max(self.p.close_s, 1e-3) * 0.004
+        self.grab += float(np.clip(self._grab_target - self.grab, -rate * 2.5, rate * 2.5))
+        fingers = synergy_fingers(self.grab, 0.0, self.retarget)
+        tremor = self.rng.normal(0.0, self.tremor_m, 3) if self.tremor_m > 0 else np.zeros(3)
+        return HandFrame(
+            t_s=t,
+            tracked=True,
+            side="right",
+            p_world_palm=self.pos + tremor,
+            q_world_palm=Q_WORLD_PALM.copy(),
+            fingers=fingers,
+            grab=self.grab,
+            pinch=0.0,
+            source=f"virtual:{self.p.variant}",
+        )
+
+    def _grip_point(self, v: WorldView) -> F64:
+        return v.bar_p + HAND_GRIP_ON_BAR * v.bar_axis
+
+    def _taking_step(self, v: WorldView, t: float) -> None:
+        """Robot-to-human part: reach, grasp, pull."""
+        p = self.p
+        if self.stage in ("wait_signal", "released_wait") and v.signal == "ready" and v.robot_holding:
+            if p.variant == "never_take":
+                return
+            if t - self._t_stage < p.reaction_s and self.stage == "seen":
+                return
+            self._go("seen", t)
+        elif self.stage == "seen" and t - self._t_stage >= p.reaction_s:
+            grasp = palm_for_bar_point(self._grip_point(v), np.array(p.grasp_offset))
+            self._move_to(grasp + np.array([0.0, 0.07, 0.0]), t, p.reach_speed)
+            self._go("reach", t)
+        elif self.stage == "reach":
+            grasp = palm_for_bar_point(self._grip_point(v), np.array(p.grasp_offset))
+            self._move_to(grasp, t, 0.5 * p.reach_speed)
+            self._go("approach", t)
+        elif self.stage == "approach":
+            self._grab_target = 1.0
+            self._go("close", t)
+        elif self.stage == "close" and (v.hand_holding or t - self._t_stage > 1.5) and t - self._t_stage > p.close_s:
+            self._move_to(self.pos + np.array([p.pull_distance, 0.0, 0.0]), t, p.pull_speed)
+            self._go("pull", t)
+        elif self.stage == "pull":
+            self._go("hold", t)
+        elif self.stage == "hold" and p.variant == "let_go" and not v.robot_holding and t - self._t_stage > 0.5:
+            self._grab_target = 0.0
+            self._move_to(self.pos + np.array([0.05, 0.08, 0.0]), t, p.reach_speed)
+            self._go("let_go", t)
+
+    def _giving_step(self, v: WorldView, t: float) -> None:
+        """Human-to-robot part: offer the bar in the gripper, let go once the robot holds it."""
+        p = self.p
+        target_c = np.zeros(3)  # the bar's centre goes to the handover point
+        if self.stage == "wait_signal" and v.signal == "ready":
+            if t - self._t_stage >= p.reaction_s and self._t_stage > 0:
+                off = np.zeros(3)
+                if p.variant == "place_outside_first" and self._attempt == 0:
+                    off[1] = p.outside_offset_y
+                self._attempt += 1
+                # come in from the participant's side, then push the bar into the gripper
+                b = target_c + off + np.array([0, 0, HAND_GRIP_ON_BAR])
+                self._move_to(palm_for_bar_point(b) + np.array([0.0, 0.0, 0.0]), t, p.reach_speed)
+                self._go("offer", t)
+            elif self._t_stage == 0:
+                self._t_stage = t
+        elif self.stage == "offer":
+            self._go("wait_robot", t)
+        elif self.stage == "wait_robot":
+            if v.signal == "failure":
+                self._move_to(self.pos + np.array([0.12, 0.0, 0.0]), t, p.reach_speed)
+                self._go("back_off", t)
+            elif v.robot_holding and t - self._t_stage > 0.3:
+                self._grab_target = 0.0
+                self._go("let_go_bar", t)
+        elif self.stage == "back_off":
+            self._go("wait_signal", t)
+            self._t_stage = t
+            self._attempt_ready = False
+        elif self.stage == "let_go_bar" and self.grab < 0.05:
+            self._move_to(np.array(p.rest), t, p.reach_speed)
+            self._gives_first = False  # collab: now wait to take it back
+            self._go("released_wait", t)
+
+
+def retarget_config() -> RetargetConfig:
+    """The finger synergy configuration used by the virtual participant."""
+    return RetargetConfig()
+
+
+__all__ = [
+    "GRASP_IN_PALM",
+    "HAND_GRIP_ON_BAR",
+    "ParticipantParams",
+    "Q_WORLD_PALM",
+    "R_WORLD_PALM",
+    "VARIANTS",
+    "VirtualParticipant",
+    "WorldView",
+    "palm_for_bar_point",
+    "field",
+    "math",
+]

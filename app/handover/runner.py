@@ -1,0 +1,391 @@
+"""One handover round: the World, the FSM, the controllers, a hand input and the recorder, in one loop.
+
+The runner owns its World. ``tick(hand)`` advances one control period (``control_dt_s``): it applies
+the latest HandFrame, builds the FSM's observation, applies the FSM's commands, computes the robot's
+wrench (impedance control during transfer, the pose controller otherwise), steps the physics
+``substeps`` times and logs. Live rounds call ``tick`` from a wall-clock-paced loop (app/web);
+headless replay calls it as fast as possible (``run_headless``). The same inputs give the same log.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from app.control.gains import BEHAVIORS, load_gains
+from app.control.impedance import Actuation, ControlOutput, ImpedanceController
+from app.control.model import RobotModel
+from app.hand.frame import HandFrame, sample_track
+from app.handover.config import TASKS, HandoverConfig, Task
+from app.handover.fsm import PHASE, Commands, HandoverFSM, Observation, State
+from app.handover.motion import PoseMotion
+from app.hand.retarget import RetargetConfig, synergy_fingers
+from app.handover.participant import (
+    GRASP_IN_PALM,
+    HAND_GRIP_ON_BAR,
+    Q_WORLD_PALM,
+    VirtualParticipant,
+    WorldView,
+    palm_for_bar_point,
+)
+from app.sim.scene import SceneConfig
+from app.sim.world import GRIPPER_CLOSED_RAD, GRIPPER_OPEN_RAD, World
+from app.transforms import F64, mat_from_quat, quat_from_rpy
+
+INSTRUCTIONS: dict[str, str] = {
+    "approach": "The robot is on its way. Keep your hand relaxed in front of you.",
+    "offer": "The light is green: take the bar from the robot and pull it towards you.",
+    "receive": "The light is green: place the bar in the robot's open gripper.",
+    "failure": "The light is red: the robot missed the bar. Offer it again when the light turns green.",
+    "let_go": "The robot holds the bar: open your hand.",
+    "retraction": "Done. The robot moves away.",
+    "end": "This round is over.",
+}
+
+
+class HandDriver(Protocol):
+    """Gives the hand for a control step: a recorded track or a reactive virtual participant."""
+
+    def frame(self, view: WorldView) -> HandFrame | None:
+        """The HandFrame at ``view.t_s`` (None = no new input)."""
+        ...
+
+
+class TrackDriver:
+    """Replays a HandFrame track by simulation time (zero-order hold)."""
+
+    def __init__(self, frames: Sequence[HandFrame]) -> None:
+        if not frames:
+            raise ValueError("track: no frames")
+        self.frames = list(frames)
+        self._i = 0
+
+    def frame(self, view: WorldView) -> HandFrame | None:
+        """The latest frame at or before the view's time."""
+        if view.t_s < self.frames[0].t_s:
+            return None
+        fr, self._i = sample_track(self.frames, view.t_s, self._i)
+        return fr
+
+
+@dataclass
+class _Log:
+    """Decimation of the recorder channels (every n-th control step)."""
+
+    controller: int = 1
+    state: int = 5  # /robot, /object, /hand, /tf at 50 Hz with the default 250 Hz control
+
+
+class RoundRunner:
+    """A round of ``task`` with ``behavior``; implements the web's Activity protocol."""
+
+    def __init__(
+        self,
+        task: str,
+        behavior: str,
+        cfg: HandoverConfig | None = None,
+        world: World | None = None,
+        recorder: Any | None = None,
+        hand_start: tuple[F64, F64] | None = None,
+        log_every: _Log | None = None,
+    ) -> None:
+        if task not in TASKS:
+            raise ValueError(f"task: unknown {task!r}; choose one of {', '.join(TASKS)}")
+        if behavior not in BEHAVIORS:
+            raise ValueError(f"behavior: unknown {behavior!r}; choose one of {', '.join(BEHAVIORS)}")
+        self.task: Task = task  # type: ignore[assignment]
+        self.behavior = behavior
+        self.cfg = cfg or HandoverConfig()
+        self.world = world or World(SceneConfig(physics_dt_s=self.cfg.physics_dt_s))
+        self.control_dt_s = self.cfg.control_dt_s
+        self.recorder = recorder
+        self.log_every = log_every or _Log()
+        self.fsm = HandoverFSM(self.task, self.cfg)
+        self.model = RobotModel("paper")
+        path = Path(self.cfg.behaviour_file) if self.cfg.behaviour_file else None
+        gains = load_gains(behavior, path) if path else load_gains(behavior)
+        self.ic = ImpedanceController(self.model, gains, Actuation.from_preset(self.cfg.actuation))
+        self.motion = PoseMotion(self.cfg.motion)
+        self.hand_tracked = False
+        self.hand_grab = 0.0
+        self._ic_on = False
+        self._target: str | None = None
+        self._arrived = False
+        self._last_ctrl: ControlOutput | None = None
+        self._n = 0
+        self._aborted: str | None = None
+        self._transfer_err2: list[float] = []
+        self._peak_force = 0.0
+        self._n_events_logged = 0
+        self._reset(hand_start)
+
+    # ---- scene set-up -------------------------------------------------------------------------------
+    def _reset(self, hand_start: tuple[F64, F64] | None) -> None:
+        w, poses = self.world, self.cfg.poses
+        p0, q0 = poses.base("start")
+        w.set_robot_pose(p0, q0, np.zeros(2))
+        w.set_arm_locked(True)
+        # the robot starts with its gripper closed and without the object (paper, section 3.3)
+        w.d.qpos[w._finger_qadr] = GRIPPER_CLOSED_RAD
+        w.set_gripper(GRIPPER_CLOSED_RAD)
+        s = w.robot_state()
+        p_site, _ = w.site_pose()
+        self.site_in_base = mat_from_quat(s.q_world_base).T @ (p_site - s.p_world_base)
+        self.motion.plan(s, p0, q0, 0.0)
+        if self.task == "r2h":
+            w.set_bar_pose(np.array(poses.object_bar), np.array([1.0, 0, 0, 0]))
+            hp, hq = hand_start if hand_start else (np.array([0.38, 0.12, 0.05]), Q_WORLD_PALM)
+            w.set_hand_pose(hp, hq)
+            w.set_hand_fingers(np.zeros(11))
+        else:
+            hp, hq = hand_start if hand_start else (palm_for_bar_point(np.array([0.22, 0.0, HAND_GRIP_ON_BAR])),
+                                                    Q_WORLD_PALM)
+            w.set_hand_pose(hp, hq)
+            w.set_hand_fingers(synergy_fingers(1.0, 0.0, RetargetConfig()))
+            # the bar in the hand's grasp, its upper half in the palm
+            b = hp + mat_from_quat(hq) @ GRASP_IN_PALM
+            bar_c = b - np.array([0.0, 0.0, HAND_GRIP_ON_BAR])
+            w.set_bar_pose(bar_c, np.array([1.0, 0, 0, 0]))
+            self.hand_grab = 1.0
+            w.hold_bar_in_hand()
+        w.forward()
+
+    # ---- Activity protocol --------------------------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        """True once the FSM reached DONE or FAILED."""
+        return self.fsm.finished
+
+    def abort(self, reason: str) -> None:
+        """End the round now as a failure (experimenter or session error)."""
+        self._aborted = reason
+        self.fsm.fail(self.world.t, f"aborted: {reason}")
+        self._log_events()
+
+    def view(self) -> WorldView:
+        """What a participant sees now."""
+        w = self.world
+        bp, bq = w.bar_pose()
+        return WorldView(w.t, w.signal, bp, mat_from_quat(bq)[:, 2], w.robot_holding, w.hand_holding)
+
+    def tick(self, hand: HandFrame | None) -> None:
+        """Advance one control period with the latest hand input (None = keep the last one)."""
+        if self.finished:
+            return
+        w = self.world
+        if hand is not None:
+            self._apply_hand(hand)
+        obs = self._observe()
+        cmds = self.fsm.step(obs)
+        self._apply(cmds)
+        self._log_events()
+        s = w.robot_state_view()
+        if self._ic_on:
+            out = self.ic.compute(s)
+            self._last_ctrl = out
+            tau = out.tau
+            if PHASE[self.fsm.state] == "transfer":
+                self._transfer_err2.append(float(out.x_tilde[0] ** 2 + out.x_tilde[1] ** 2 + out.x_tilde[2] ** 2))
+                self._peak_force = max(self._peak_force, float(np.linalg.norm(out.F[0:3])))
+        else:
+            tau, self._arrived = self.motion.wrench(s, w.t)
+            self._last_ctrl = None
+        w.apply_control(tau)
+        w.step(self.cfg.substeps)
+        w.update_grasps(cmds.gripper == "close", self.hand_grab)
+        self._n += 1
+        if self.recorder is not None:
+            self._log(tau)
+
+    def status(self) -> dict[str, Any]:
+        """JSON-able status for the participant view and the dashboard (never names the behaviour)."""
+        w = self.world
+        st = self.fsm.state
+        _, _, n_hand, contact_f = w.bar_contacts()
+        err = 0.0 if self._last_ctrl is None else float(np.linalg.norm(self._last_ctrl.x_tilde[0:3]))
+        force = 0.0 if self._last_ctrl is None else float(np.linalg.norm(self._last_ctrl.F[0:3]))
+        return {
+            "phase": PHASE[st] if st not in (State.DONE, State.FAILED) else "done",
+            "state": st.value,
+            "instruction": self._instruction(),
+            "t_s": w.t,
+            "signal": w.signal,
+            "contact_force_n": contact_f if n_hand else 0.0,
+            "failed_attempts": self.fsm.failed_attempts,
+            "gripper_error_m": err,
+            "interaction_force_n": force,
+        }
+
+    def result(self) -> dict[str, Any] | None:
+        """The outcome once finished: success, reason, failed attempts, timeline, objective numbers."""
+        if not self.finished:
+            return None
+        f = self.fsm
+        timeline = [{"t": 0.0, "state": State.IDLE.value, "phase": "approach"}]
+        for e in f.events:
+            timeline.append({"t": e.t_s, "state": e.to_state, "phase": PHASE[State(e.to_state)], "reason": e.reason})
+        release_t = f.delivered_t if f.task != "h2r" else f.received_t
+        return {
+            "success": f.state is State.DONE,
+            "reason": "delivered" if f.state is State.DONE else (f.failure_reason or "unknown"),
+            "failed_attempts": f.failed_attempts,
+            "duration_s": self.world.t,
+            "task": self.task,
+            "behavior": self.behavior,
+            "timeline": timeline,
+            "signal_t": f.signal_t,
+            "release_t": release_t,
+            "peak_force_n": self._peak_force,
+            "gripper_error_rms_m": math.sqrt(float(np.mean(self._transfer_err2))) if self._transfer_err2 else 0.0,
+            "aborted": self._aborted,
+        }
+
+    # ---- internals ----------------------------------------------------------------------------------
+    def _instruction(self) -> str:
+        st = self.fsm.state
+        if st in (State.DONE, State.FAILED):
+            return INSTRUCTIONS["end"]
+        if PHASE[st] == "retraction":
+            return INSTRUCTIONS["retraction"]
+        if st is State.SIGNAL_FAILURE or st is State.REOPEN:
+            return INSTRUCTIONS["failure"]
+        if st in (State.WAIT_HAND_RELEASE, State.HOLD):
+            return INSTRUCTIONS["let_go"]
+        if st in (State.WAIT_FOR_PULL, State.RELEASE) or (st is State.SIGNAL and self.fsm._giving):
+            return INSTRUCTIONS["offer"]
+        if st in (State.WAIT_FOR_OBJECT, State.CLOSE_GRIPPER, State.CHECK_GRASP, State.SIGNAL):
+            return INSTRUCTIONS["receive"]
+        return INSTRUCTIONS["approach"]
+
+    def _apply_hand(self, hand: HandFrame) -> None:
+        w = self.world
+        self.hand_tracked = hand.tracked
+        if not hand.tracked:
+            return  # the hand holds its last target; the FSM sees it untracked
+        w.set_hand_target(hand.p_world_palm, hand.q_world_palm)
+        w.set_hand_fingers(hand.fingers)
+        self.hand_grab = float(hand.grab)
+
+    def _observe(self) -> Observation:
+        w = self.world
+        v_site = w.site_velocity()
+        p_site, _ = w.site_pose()
+        bp, bq = w.bar_pose()
+        axis = mat_from_quat(bq)[:, 2]
+        rel = p_site - bp
+        along = float(rel @ axis)
+        radial = float(np.linalg.norm(rel - along * axis))
+        in_gripper = radial < self.cfg.placement_radius_m and abs(along) < 0.11
+        finger_speed = abs(float(w.d.qvel[w.m.joint("finger_left_joint").dofadr[0]]))
+        return Observation(
+            t_s=w.t,
+            arrived=self._arrived,
+            gripper_speed_mps=float(np.linalg.norm(v_site[0:3])),
+            aperture_m=w.gripper_aperture(),
+            gripper_settled=finger_speed < 0.05,
+            bar_in_gripper=in_gripper,
+            robot_holding=w.robot_holding,
+            hand_holding=w.hand_holding,
+            hand_tracked=self.hand_tracked,
+            bar_speed_mps=float(np.linalg.norm(w.bar_velocity())),
+        )
+
+    def _apply(self, c: Commands) -> None:
+        w = self.world
+        w.set_gripper(GRIPPER_CLOSED_RAD if c.gripper == "close" else GRIPPER_OPEN_RAD)
+        if c.signal != w.signal:
+            w.set_signal(c.signal)
+        if c.ic and not self._ic_on:
+            self.ic.x_d = None  # x_d = the pose at the switch-on, constant during the transfer
+            self._ic_on = True
+        elif not c.ic and self._ic_on:
+            self._ic_on = False
+            s = w.robot_state()
+            self.motion.plan(s, s.p_world_base, s.q_world_base, w.t)
+        if c.target != self._target:
+            self._target = c.target
+            self._arrived = False
+            if c.target is not None:
+                p, q = self._target_pose(c.target)
+                self.motion.plan(w.robot_state(), p, q, w.t)
+
+    def _target_pose(self, name: str) -> tuple[F64, F64]:
+        """Base pose for a motion target (world)."""
+        poses = self.cfg.poses
+        if name in ("object_pre", "object"):
+            bp, bq = self.world.bar_pose()
+            axis = mat_from_quat(bq)[:, 2]
+            grip = bp - HAND_GRIP_ON_BAR * axis  # the robot takes the bar's lower half
+            q = quat_from_rpy([0.0, 0.0, math.radians(poses.object_yaw_deg)])
+            R = mat_from_quat(q)
+            back = poses.standoff_m if name == "object_pre" else 0.0
+            return grip - R @ (self.site_in_base + np.array([back, 0.0, 0.0])), q
+        return poses.base(name)
+
+    def _log_events(self) -> None:
+        if self.recorder is None:
+            return
+        for e in self.fsm.events[self._n_events_logged :]:
+            self.recorder.log("/fsm", e.t_s, {"t": e.t_s, "from_state": e.from_state, "to_state": e.to_state,
+                                              "reason": e.reason})
+        self._n_events_logged = len(self.fsm.events)
+
+    def _log(self, tau: F64) -> None:
+        rec, w, t = self.recorder, self.world, self.world.t
+        if self._n % self.log_every.controller == 0:
+            c = self._last_ctrl
+            if c is not None:
+                f_est = -c.F  # quasi-static estimate from the impedance model: f_ext ~ K_B xdot - K_D x_tilde
+                rec.log("/controller", t, {"x_tilde": c.x_tilde, "xdot": c.xdot, "u": tau[0:6], "f_ext": f_est,
+                                           "saturated": c.saturated, "ic_on": True})
+        if self._n % self.log_every.state == 0:
+            s = w.robot_state()
+            R = mat_from_quat(s.q_world_base)
+            rec.log("/robot", t, {"p_world_base": s.p_world_base, "q_world_base": s.q_world_base,
+                                  "v_world_base": s.v_world_base, "w_world_base": R @ s.w_body_base,
+                                  "q_arm": s.q_arm, "qd_arm": s.qd_arm, "gripper_aperture": w.gripper_aperture()})
+            bp, bq = w.bar_pose()
+            holder = "both" if (w.robot_holding and w.hand_holding) else (
+                "robot" if w.robot_holding else ("human" if w.hand_holding else "none"))
+            rec.log("/object", t, {"p_world_bar": bp, "q_world_bar": bq, "v_world_bar": w.bar_velocity(),
+                                   "w_world_bar": w.d.qvel[w._bar_vadr + 3 : w._bar_vadr + 6], "holder": holder})
+            hp, hq = w.hand_pose()
+            rec.log("/hand", t, {"t": t, "tracked": self.hand_tracked, "p": hp, "q": hq,
+                                 "fingers": w.d.ctrl[w._act_hand], "grab": self.hand_grab, "pinch": 0.0})
+            rec.log_transforms(t, [("world", "astrobee", s.p_world_base, s.q_world_base),
+                                   ("world", "bar", bp, bq), ("world", "hand", hp, hq)])
+
+
+def run_headless(
+    runner: RoundRunner,
+    driver: HandDriver,
+    on_frame: Callable[[HandFrame], None] | None = None,
+    max_s: float | None = None,
+) -> dict[str, Any]:
+    """Run a round as fast as possible; returns the outcome. ``on_frame`` sees every hand input."""
+    limit = max_s if max_s is not None else runner.cfg.round_timeout_s + 1.0
+    while not runner.finished and runner.world.t < limit:
+        fr = driver.frame(runner.view())
+        if fr is not None and on_frame is not None:
+            on_frame(fr)
+        runner.tick(fr)
+    if not runner.finished:
+        runner.abort("time limit of the headless run")
+    res = runner.result()
+    assert res is not None
+    return res
+
+
+def virtual_driver(task: Task, runner: RoundRunner, participant: VirtualParticipant) -> HandDriver:
+    """A driver for a reactive virtual participant."""
+
+    class _Driver:
+        def frame(self, view: WorldView) -> HandFrame | None:
+            return participant.frame(view)
+
+    return _Driver()
