@@ -329,3 +329,18 @@ def test_nan_in_skeleton_falls_back(tmp_path: Path) -> None:
     out = list(open_source(path))
     assert out[10].tracked and out[10].keypoints_world is None
     assert np.all(np.isfinite(out[10].fingers))
+
+
+def test_a_mirroring_anchor_is_undone_by_mirror_auto() -> None:
+    # An anchor that mirrors (world y flipped) turns the right hand into a left one in the world; with
+    # mirror="auto" the pipeline mirrors it back onto the right sim hand: the default result again.
+    from app.hand import Anchor
+
+    flip = Anchor(axes=((0.0, 0.0, 1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)))
+    assert not flip.proper
+    ref = frames_of(PINCH)
+    got = frames_of(PINCH, HandConfig(leap_anchor=flip))
+    assert all(f.side == "right" for f in got)
+    assert_frames_equal(got, ref)
+    kept = frames_of(PINCH, HandConfig(leap_anchor=flip, mirror="never"))
+    assert all(f.side == "left" for f in kept)

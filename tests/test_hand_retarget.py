@@ -215,9 +215,9 @@ def test_one_euro_orientation_stays_a_rotation() -> None:
     angles = []
     for k in range(200):
         noise = quat_from_axis_angle(rng.normal(size=3), 0.02)
-        R = f.filter(k / 60.0, mat_from_quat(noise))
-        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
-        angles.append(math.acos(min(1.0, (np.trace(R) - 1) / 2)))
+        q = f.filter(k / 60.0, noise if k % 2 else -noise)  # q and -q: the same rotation
+        assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12) and q[0] >= 0.0
+        angles.append(2.0 * math.acos(min(1.0, q[0])))
     assert np.mean(angles[30:]) < 0.4 * 0.02  # jitter of 0.02 rad a frame is damped
 
 
@@ -225,7 +225,7 @@ def test_tracking_filter_hold_lost_jump_and_reset() -> None:
     from app.hand.retarget import Retargeted
 
     cfg = FilterConfig(hold_s=0.1, max_jump_m=0.3)
-    tf = TrackingFilter(cfg, np.zeros(3), np.eye(3))
+    tf = TrackingFilter(cfg, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
 
     def m(x: float) -> Retargeted:
         return Retargeted(np.array([x, 0.0, 0.0]), np.eye(3), np.zeros(11), 0.0, 0.0, None)

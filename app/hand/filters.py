@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.hand.retarget import ICUB_LOWER, ICUB_UPPER, Retargeted
-from app.transforms import F64
+from app.transforms import F64, quat_from_mat
 
 __all__ = ["FilterConfig", "FilterOutput", "OneEuroConfig", "OneEuroQuat", "OneEuroVec", "TrackingFilter"]
 
@@ -49,7 +49,7 @@ def _alpha(cutoff_hz: float, dt: float) -> float:
 
 
 class OneEuroVec:
-    """One Euro filter of a vector signal; ``filter(t_s, x)`` returns the filtered vector."""
+    """One Euro filter of a vector signal; ``filter(t_s, x)`` returns the filtered vector (a new array)."""
 
     def __init__(self, cfg: OneEuroConfig) -> None:
         self.cfg = cfg
@@ -62,81 +62,83 @@ class OneEuroVec:
         self._x = np.array(x, dtype=np.float64)
         self._dx = 0.0
         self._t = t_s
-        return self._x.copy()
+        return self._x
 
     def filter(self, t_s: float, x: F64) -> F64:
         """Filter one sample taken at ``t_s`` (seconds, increasing)."""
-        if self._x is None or t_s <= self._t:
-            return self.reset(t_s, x) if self._x is None else self._x.copy()
+        if self._x is None:
+            return self.reset(t_s, x)
+        if t_s <= self._t:
+            return self._x
         dt = t_s - self._t
-        speed = float(np.linalg.norm(x - self._x)) / dt
-        a_d = _alpha(self.cfg.d_cutoff_hz, dt)
-        self._dx += a_d * (speed - self._dx)
+        d = x - self._x
+        speed = math.sqrt(float(d @ d)) / dt
+        self._dx += _alpha(self.cfg.d_cutoff_hz, dt) * (speed - self._dx)
         a = _alpha(self.cfg.min_cutoff_hz + self.cfg.beta * self._dx, dt)
-        self._x = self._x + a * (x - self._x)
+        self._x = self._x + a * d  # a new array: returned ones are never changed later
         self._t = t_s
-        return self._x.copy()
-
-
-def _log_rot(R: F64) -> F64:
-    """Rotation vector (axis * angle, rad) of a rotation matrix."""
-    c = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
-    angle = math.acos(c)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if angle < 1e-9:
-        return 0.5 * w
-    s = math.sin(angle)
-    if s < 1e-6:  # near pi: axis from the diagonal
-        axis = np.sqrt(np.maximum(0.0, (np.diag(R) + 1.0) / 2.0))
-        axis *= np.where(w >= 0, 1.0, -1.0)
-        n = float(np.linalg.norm(axis))
-        return axis / n * angle if n > 0 else np.zeros(3)
-    return w * (angle / (2.0 * s))
-
-
-def _exp_rot(w: F64) -> F64:
-    """Rotation matrix of a rotation vector (Rodrigues)."""
-    angle = float(np.linalg.norm(w))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = w / angle
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+        return self._x
 
 
 class OneEuroQuat:
-    """One Euro filter of an orientation (rotation matrices in, matrices out; speed in rad/s)."""
+    """One Euro filter of an orientation: unit wxyz quaternions in and out, speed in rad/s.
+
+    The filtered quaternion moves towards the sample along the shortest arc by the filter's fraction
+    (``q <- q * (q^-1 * sample)^alpha``). Plain floats: four numbers need no numpy.
+    """
 
     def __init__(self, cfg: OneEuroConfig) -> None:
         self.cfg = cfg
-        self._R: F64 | None = None
+        self._q: tuple[float, float, float, float] | None = None
         self._dw = 0.0
         self._t = 0.0
 
-    def reset(self, t_s: float, R: F64) -> F64:
-        """Start again at ``R`` (no history)."""
-        self._R = np.array(R, dtype=np.float64)
+    def reset(self, t_s: float, q: F64) -> F64:
+        """Start again at ``q`` (no history)."""
+        w, x, y, z = (float(v) for v in q)
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if w < 0.0:
+            n = -n
+        self._q = (w / n, x / n, y / n, z / n)
         self._dw = 0.0
         self._t = t_s
-        return self._R.copy()
+        return np.array(self._q)
 
-    def filter(self, t_s: float, R: F64) -> F64:
+    def filter(self, t_s: float, q: F64) -> F64:
         """Filter one orientation sample taken at ``t_s`` (seconds, increasing)."""
-        if self._R is None:
-            return self.reset(t_s, R)
+        if self._q is None:
+            return self.reset(t_s, q)
         if t_s <= self._t:
-            return self._R.copy()
+            return np.array(self._q)
         dt = t_s - self._t
-        w = _log_rot(self._R.T @ R)  # body-frame rotation from the filtered state to the sample
-        speed = float(np.linalg.norm(w)) / dt
-        self._dw += _alpha(self.cfg.d_cutoff_hz, dt) * (speed - self._dw)
+        aw, ax, ay, az = self._q
+        bw, bx, by, bz = (float(v) for v in q)
+        # r = conj(a) * b: the rotation from the filtered state to the sample, in the body frame.
+        rw = aw * bw + ax * bx + ay * by + az * bz
+        rx = aw * bx - ax * bw - ay * bz + az * by
+        ry = aw * by + ax * bz - ay * bw - az * bx
+        rz = aw * bz - ax * by + ay * bx - az * bw
+        if rw < 0.0:  # same rotation, shorter way round
+            rw, rx, ry, rz = -rw, -rx, -ry, -rz
+        s = math.sqrt(rx * rx + ry * ry + rz * rz)
+        angle = 2.0 * math.atan2(s, rw)
+        self._dw += _alpha(self.cfg.d_cutoff_hz, dt) * (angle / dt - self._dw)
         a = _alpha(self.cfg.min_cutoff_hz + self.cfg.beta * self._dw, dt)
-        R_new = self._R @ _exp_rot(a * w)
-        # Re-orthonormalise (cheap, keeps round-off from accumulating over long runs).
-        u, _, vt = np.linalg.svd(R_new)
-        self._R = u @ vt
+        if s > 1e-12:
+            half = 0.5 * a * angle
+            k = math.sin(half) / s
+            cw, cx, cy, cz = math.cos(half), rx * k, ry * k, rz * k
+            # a * c
+            qw = aw * cw - ax * cx - ay * cy - az * cz
+            qx = aw * cx + ax * cw + ay * cz - az * cy
+            qy = aw * cy - ax * cz + ay * cw + az * cx
+            qz = aw * cz + ax * cy - ay * cx + az * cw
+            n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            if qw < 0.0:
+                n = -n
+            self._q = (qw / n, qx / n, qy / n, qz / n)
         self._t = t_s
-        return self._R.copy()
+        return np.array(self._q)
 
 
 @dataclass(frozen=True)
@@ -172,7 +174,7 @@ class FilterOutput:
 
     tracked: bool
     p_world_palm: F64
-    R_world_palm: F64
+    q_world_palm: F64
     fingers: F64
     grab: float
     pinch: float
@@ -183,13 +185,13 @@ class FilterOutput:
 class TrackingFilter:
     """Stateful filter of retargeted measurements; ``update`` once per device frame, times increasing."""
 
-    def __init__(self, cfg: FilterConfig, p_default: F64, R_default: F64) -> None:
+    def __init__(self, cfg: FilterConfig, p_default: F64, q_default: F64) -> None:
         self.cfg = cfg
         self._pos = OneEuroVec(cfg.position)
         self._rot = OneEuroQuat(cfg.orientation)
         self._fing = OneEuroVec(cfg.fingers)
         self._p_default = np.asarray(p_default, dtype=np.float64)
-        self._R_default = np.asarray(R_default, dtype=np.float64)
+        self._q_default = np.asarray(q_default, dtype=np.float64)
         self.reset()
 
     def reset(self) -> None:
@@ -198,7 +200,7 @@ class TrackingFilter:
         self._last_t: float | None = None
         self._raw_p: F64 | None = None
         self._out = FilterOutput(
-            False, self._p_default, self._R_default, np.zeros(len(ICUB_LOWER)), 0.0, 0.0, None, "lost"
+            False, self._p_default, self._q_default, np.zeros(len(ICUB_LOWER)), 0.0, 0.0, None, "lost"
         )
 
     @property
@@ -212,7 +214,7 @@ class TrackingFilter:
             m is not None
             and self._tracking
             and self._raw_p is not None
-            and float(np.linalg.norm(m.p_world_palm - self._raw_p)) > self.cfg.max_jump_m
+            and float(np.sum((m.p_world_palm - self._raw_p) ** 2)) > self.cfg.max_jump_m**2
         )
         if jumped:
             m = None  # implausible jump: a tracking glitch, not a hand
@@ -224,7 +226,7 @@ class TrackingFilter:
             self._out = FilterOutput(
                 held,
                 o.p_world_palm,
-                o.R_world_palm,
+                o.q_world_palm,
                 o.fingers,
                 o.grab,
                 o.pinch,
@@ -233,17 +235,18 @@ class TrackingFilter:
             )
             return self._out
         status = "tracked"
+        q_m = quat_from_mat(m.R_world_palm)
         if not self._tracking or not self.cfg.enabled:
             p = self._pos.reset(t_s, m.p_world_palm)
-            R = self._rot.reset(t_s, m.R_world_palm)
-            q = self._fing.reset(t_s, m.fingers)
+            q_palm = self._rot.reset(t_s, q_m)
+            fingers = self._fing.reset(t_s, m.fingers)
             status = "reset" if not self._tracking else status
         else:
             p = self._pos.filter(t_s, m.p_world_palm)
-            R = self._rot.filter(t_s, m.R_world_palm)
-            q = np.clip(self._fing.filter(t_s, m.fingers), ICUB_LOWER, ICUB_UPPER)
+            q_palm = self._rot.filter(t_s, q_m)
+            fingers = np.clip(self._fing.filter(t_s, m.fingers), ICUB_LOWER, ICUB_UPPER)
         self._tracking = True
         self._last_t = t_s
         self._raw_p = m.p_world_palm
-        self._out = FilterOutput(True, p, R, q, m.grab, m.pinch, m.keypoints_world, status)
+        self._out = FilterOutput(True, p, q_palm, fingers, m.grab, m.pinch, m.keypoints_world, status)
         return self._out

@@ -65,6 +65,10 @@ class Anchor:
     p_device_rest: Vec3 = (0.0, 0.2, 0.0)
     p_world_rest: Vec3 = (0.13, 0.0, 0.0)
     _A: F64 = field(init=False, repr=False, compare=False)
+    _proper: bool = field(init=False, repr=False, compare=False)
+    _sAt: F64 = field(init=False, repr=False, compare=False)
+    _At: F64 = field(init=False, repr=False, compare=False)
+    _offset: F64 = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.axes, tuple | list) and len(self.axes) == 3):
@@ -81,6 +85,15 @@ class Anchor:
         _check_vec("Anchor.p_device_rest", self.p_device_rest)
         _check_vec("Anchor.p_world_rest", self.p_world_rest)
         object.__setattr__(self, "_A", a)
+        object.__setattr__(self, "_proper", bool(np.linalg.det(a) > 0.0))
+        # Cached for the per-frame maps: p_world = p_dev @ (s A)^T + (p_world_rest - s A p_device_rest).
+        object.__setattr__(self, "_sAt", self.scale * a.T)
+        object.__setattr__(self, "_At", a.T.copy())
+        object.__setattr__(
+            self,
+            "_offset",
+            np.asarray(self.p_world_rest, dtype=np.float64) - self.scale * a @ np.asarray(self.p_device_rest),
+        )
 
     @property
     def matrix(self) -> F64:
@@ -90,16 +103,15 @@ class Anchor:
     @property
     def proper(self) -> bool:
         """True for a rotation (keeps handedness), False for a mirror."""
-        return bool(np.linalg.det(self._A) > 0.0)
+        return self._proper
 
     def point(self, p_dev: F64) -> F64:
         """Map points (..., 3) from the device frame to the world frame."""
-        d = np.asarray(p_dev, dtype=np.float64) - np.asarray(self.p_device_rest)
-        return np.asarray(self.p_world_rest) + self.scale * (d @ self._A.T)
+        return np.asarray(p_dev, dtype=np.float64) @ self._sAt + self._offset
 
     def direction(self, v_dev: F64) -> F64:
         """Map directions (..., 3) from the device frame to the world frame (no scale, no offset)."""
-        return np.asarray(v_dev, dtype=np.float64) @ self._A.T
+        return np.asarray(v_dev, dtype=np.float64) @ self._At
 
     def observation(self, obs: HandObservation) -> HandObservation:
         """The observation in world coordinates; a mirror mapping swaps its side."""

@@ -140,7 +140,7 @@ class HandPipeline:
         self.anchor = anchor
         self.source = source
         R0 = default_palm_rotation(config.sim_side)
-        self._filter = TrackingFilter(config.filter, np.asarray(anchor.p_world_rest), R0)
+        self._filter = TrackingFilter(config.filter, np.asarray(anchor.p_world_rest), quat_from_mat(R0))
         self._hand_id: int | None = None
         self._side: Side = config.sim_side
 
@@ -174,7 +174,9 @@ class HandPipeline:
         h = self._select(sample.hands)
         measured = None
         if h is not None:
-            obs = self.anchor.observation(dataclasses.replace(h, side=self._world_side(h)))
+            if h.side is None:
+                h = dataclasses.replace(h, side=cfg.assume_side)
+            obs = self.anchor.observation(h)  # a mirroring anchor swaps the side
             side: Side = obs.side or cfg.assume_side
             if cfg.mirror == "always" or (cfg.mirror == "auto" and side != cfg.sim_side):
                 obs = mirror_observation(obs, float(self.anchor.p_world_rest[1]))
@@ -195,7 +197,7 @@ class HandPipeline:
             tracked=out.tracked,
             side=self._side,
             p_world_palm=out.p_world_palm,
-            q_world_palm=quat_from_mat(out.R_world_palm),
+            q_world_palm=out.q_world_palm,
             fingers=out.fingers,
             grab=out.grab,
             pinch=out.pinch,

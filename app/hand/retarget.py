@@ -29,6 +29,7 @@ pinch strength, with both strengths estimated when the device does not report th
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -73,9 +74,6 @@ POWER_POSTURE: tuple[float, ...] = (1.2, -1.0, 0.9, 0.7, 0.0, 1.45, 1.6, 1.45, 1
 PINCH_POSTURE: tuple[float, ...] = (1.2, -0.9, 0.7, 0.5, 0.0, 0.9, 0.9, 0.0, 0.0, 0.0, 0.0)
 
 _I_META, _I_ROT, _I_TPROX, _I_TDIST, _I_ABD = 0, 1, 2, 3, 4
-_MCP = np.array([5, 9, 13, 17])
-_PIP = _MCP + 1
-_TIP = _MCP + 3
 
 
 @dataclass(frozen=True)
@@ -157,86 +155,131 @@ class Retargeted:
     keypoints_world: F64 | None
 
 
-def _normalize(v: F64) -> F64 | None:
-    n = float(math.sqrt(float(v @ v)))
-    return None if n < 1e-9 or not math.isfinite(n) else v / n
+def _unit(v: Sequence[float]) -> tuple[float, float, float] | None:
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if not (n > 1e-9) or not math.isfinite(n):
+        return None
+    return (v[0] / n, v[1] / n, v[2] / n)
 
 
-def _frame(x: F64, y_hint: F64) -> F64 | None:
+def _cross(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _reject(v: Sequence[float], u: Sequence[float]) -> tuple[float, float, float]:
+    """v minus its component along the unit vector u."""
+    d = v[0] * u[0] + v[1] * u[1] + v[2] * u[2]
+    return (v[0] - d * u[0], v[1] - d * u[1], v[2] - d * u[2])
+
+
+def _columns(x: Sequence[float], y: Sequence[float], z: Sequence[float]) -> F64:
+    return np.array([[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]])
+
+
+def _frame(x: Sequence[float], y_hint: Sequence[float]) -> F64 | None:
     """Rotation with columns x, y, z = x cross y from a finger direction and a lateral hint."""
-    xn = _normalize(x)
+    xn = _unit(x)
     if xn is None:
         return None
-    yn = _normalize(y_hint - float(y_hint @ xn) * xn)
+    yn = _unit(_reject(y_hint, xn))
     if yn is None:
         return None
-    return np.column_stack((xn, yn, np.cross(xn, yn)))
+    return _columns(xn, yn, _cross(xn, yn))
 
 
 def palm_frame_from_normal(normal: F64, direction: F64) -> F64 | None:
     """Palm rotation from a palm normal and a finger direction (any side): x = direction, z = -normal."""
-    xn = _normalize(direction)
+    xn = _unit(direction.tolist())
     if xn is None:
         return None
-    z = -normal
-    zn = _normalize(z - float(z @ xn) * xn)
+    n = normal.tolist()
+    zn = _unit(_reject((-n[0], -n[1], -n[2]), xn))
     if zn is None:
         return None
-    return np.column_stack((xn, np.cross(zn, xn), zn))
+    return _columns(xn, _cross(zn, xn), zn)
 
 
 def palm_frame_from_keypoints(kp: F64, side: Side) -> F64 | None:
     """Palm rotation from wrist and knuckles: x wrist -> middle MCP, y towards the thumb (right) or
     towards the pinky (left), so that z is minus the palm normal on both hands."""
-    across = kp[5] - kp[17]  # pinky knuckle -> index knuckle: towards the thumb
-    return _frame(kp[9] - kp[0], across if side == "right" else -across)
+    k = kp[[0, 5, 9, 17]].tolist()
+    x = _sub(k[2], k[0])
+    across = _sub(k[1], k[3])  # pinky knuckle -> index knuckle: towards the thumb
+    if side != "right":
+        across = (-across[0], -across[1], -across[2])
+    return _frame(x, across)
 
 
-def _flex(u: F64, v: F64) -> F64:
-    """Signed angles (rows) from u to v about +y, positive when v bends towards -z (flexion)."""
-    return np.arctan2(u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2], u[:, 0] * v[:, 0] + u[:, 2] * v[:, 2])
+def _flex(u: Sequence[float], v: Sequence[float]) -> float:
+    """Signed angle from u to v about +y, positive when v bends towards -z (flexion)."""
+    return math.atan2(u[2] * v[0] - u[0] * v[2], u[0] * v[0] + u[2] * v[2])
 
 
-def _angle(u: F64, v: F64) -> float:
-    nu = math.sqrt(float(u @ u))
-    nv = math.sqrt(float(v @ v))
+def _sub(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _angle(u: Sequence[float], v: Sequence[float]) -> float:
+    nu = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    nv = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
     if nu < 1e-9 or nv < 1e-9:
         return 0.0
-    return math.acos(max(-1.0, min(1.0, float(u @ v) / (nu * nv))))
+    c = (u[0] * v[0] + u[1] * v[1] + u[2] * v[2]) / (nu * nv)
+    return math.acos(max(-1.0, min(1.0, c)))
 
 
 def _ramp(x: float, zero_at: float, one_at: float) -> float:
     return min(1.0, max(0.0, (x - zero_at) / (one_at - zero_at)))
 
 
+_LO = ICUB_LOWER.tolist()
+_HI = ICUB_UPPER.tolist()
+
+
 def fingers_from_keypoints(local: F64, cfg: RetargetConfig) -> F64:
-    """iCub joints from keypoints in the canonical right palm frame (thumb at +y), clipped to limits."""
-    q = np.zeros(N_FINGER_JOINTS)
-    mcp = local[_MCP]
-    b0 = mcp - local[0]
-    b1 = local[_PIP] - mcp
-    chord = local[_TIP] - local[_PIP]
-    prox = _flex(b0, b1)
-    dist = _flex(b1, chord)
+    """iCub joints from keypoints in the canonical right palm frame (thumb at +y), clipped to limits.
+
+    Plain floats on purpose: some 150 scalar operations cost less than 40 numpy calls on tiny arrays.
+    """
+    k = local.tolist()
+    wrist = k[0]
+    prox: list[float] = []
+    dist: list[float] = []
+    b1s: list[tuple[float, float, float]] = []
+    for m in (5, 9, 13, 17):
+        b0 = _sub(k[m], wrist)
+        b1 = _sub(k[m + 1], k[m])
+        prox.append(_flex(b0, b1))
+        dist.append(_flex(b1, _sub(k[m + 3], k[m + 1])))
+        b1s.append(b1)
     if cfg.pinky_from == "mean":
         pp, pd = 0.5 * (prox[2] + prox[3]), 0.5 * (dist[2] + dist[3])
     elif cfg.pinky_from == "ring":
         pp, pd = prox[2], dist[2]
     else:
         pp, pd = prox[3], dist[3]
-    q[5], q[6], q[7], q[8], q[9], q[10] = prox[0], dist[0], prox[1], dist[1], pp, pd
-    i1, m1 = b1[0], b1[1]
+    i1, m1 = b1s[0], b1s[1]
     spread = math.atan2(m1[0] * i1[1] - m1[1] * i1[0], m1[0] * i1[0] + m1[1] * i1[1])
-    q[_I_ABD] = cfg.abduction_gain * (spread - cfg.abduction_rest_rad)
-    meta = local[2] - local[1]
-    chord = local[4] - local[1]
+    chord = _sub(k[4], k[1])
     swing = math.atan2(-chord[2], chord[1])
-    q[_I_META] = cfg.opposition_gain * (swing - cfg.opposition_rest_rad)
-    q[_I_TPROX] = _angle(meta, local[3] - local[2])
-    q[_I_TDIST] = _angle(local[3] - local[2], local[4] - local[3])
-    q = np.clip(q, ICUB_LOWER, ICUB_UPPER)
-    q[_I_ROT] = max(ICUB_LOWER[_I_ROT], -cfg.thumb_rotation_coupling * q[_I_META])
-    return q
+    meta = _sub(k[2], k[1])
+    p1 = _sub(k[3], k[2])
+    q = [
+        cfg.opposition_gain * (swing - cfg.opposition_rest_rad),
+        0.0,
+        _angle(meta, p1),
+        _angle(p1, _sub(k[4], k[3])),
+        cfg.abduction_gain * (spread - cfg.abduction_rest_rad),
+        prox[0],
+        dist[0],
+        prox[1],
+        dist[1],
+        pp,
+        pd,
+    ]
+    q = [min(hi, max(lo, v)) for v, lo, hi in zip(q, _LO, _HI, strict=True)]
+    q[_I_ROT] = max(_LO[_I_ROT], -cfg.thumb_rotation_coupling * q[_I_META])
+    return np.array(q)
 
 
 def synergy_fingers(grab: float, pinch: float, cfg: RetargetConfig) -> F64:
@@ -260,7 +303,8 @@ def _estimate_grab(obs: HandObservation, cfg: RetargetConfig) -> float:
 def _estimate_pinch(tips: F64 | None, cfg: RetargetConfig) -> float:
     if tips is None or not (np.all(np.isfinite(tips[0])) and np.all(np.isfinite(tips[1]))):
         return 0.0
-    d = float(np.linalg.norm(tips[0] - tips[1]))
+    v = tips[0] - tips[1]
+    d = math.sqrt(float(v @ v))
     return _ramp(d, cfg.pinch_open_m, cfg.pinch_closed_m)
 
 
@@ -280,11 +324,11 @@ def retarget(obs: HandObservation, side: Side, cfg: RetargetConfig) -> Retargete
     ox, oy, oz = cfg.knuckle_offset_palm
     offset = np.array([ox, sign * oy, oz])
     if kp is not None:
-        knuckles = kp[_MCP].mean(axis=0)
+        knuckles = (kp[5] + kp[9] + kp[13] + kp[17]) * 0.25
         local = (kp - knuckles) @ R
         local[:, 1] *= sign
         fingers = fingers_from_keypoints(local, cfg)
-        curl = float(np.mean(fingers[[5, 7, 9]] + fingers[[6, 8, 10]]))
+        curl = float(fingers[5:].sum()) / 3.0
         grab = obs.grab if obs.grab is not None else _ramp(curl, 0.3, 3.0)
         pinch = obs.pinch if obs.pinch is not None else _estimate_pinch(kp[[4, 8]], cfg)
     else:
