@@ -45,6 +45,114 @@ def _validate_impedance(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from app.handover.participant import VARIANTS, ParticipantParams, VirtualParticipant
+    from app.handover.runner import RoundRunner, TrackDriver, run_headless, virtual_driver
+    from app.handover.tracks import TRACKS_DIR
+
+    hand: str = args.hand
+    hand_start = None
+    if hand.startswith("virtual"):
+        variant = hand.partition(":")[2] or "normal"
+        if variant not in VARIANTS:
+            raise CliError(
+                f"--hand: unknown virtual participant {variant!r}; choose one of {', '.join(VARIANTS)}"
+            )
+        rng = np.random.default_rng(args.seed)
+        vp = VirtualParticipant(args.task, ParticipantParams.sample(rng, variant), rng=rng)
+        hp, hq, _ = vp.start_pose()
+        hand_start = (hp, hq)
+        make_driver = lambda runner: virtual_driver(args.task, runner, vp)  # noqa: E731
+    else:
+        from app.hand.sources import open_source
+
+        path = Path(hand)
+        if not path.exists() and (TRACKS_DIR / hand).exists():
+            path = TRACKS_DIR / hand
+        elif not path.exists() and (TRACKS_DIR / f"{hand}.jsonl").exists():
+            path = TRACKS_DIR / f"{hand}.jsonl"
+        with open_source(str(path)) as src:
+            frames = list(src)
+        if not frames:
+            raise CliError(f"--hand: {path}: no frames")
+        first = next((f for f in frames if f.tracked), frames[0])
+        hand_start = (first.p_world_palm, first.q_world_palm)
+        make_driver = lambda runner: TrackDriver(frames)  # noqa: E731
+    recorder = None
+    if args.log:
+        from app.handover.config import HandoverConfig
+        from study.recorder import RoundRecorder
+
+        recorder = RoundRecorder(
+            args.log,
+            {
+                "participant": "replay",
+                "round_index": 0,
+                "task": args.task,
+                "behaviour": args.behavior,
+                "seed": args.seed,
+                "config": HandoverConfig().to_dict(),
+                "hand": hand,
+            },
+        )
+    try:
+        runner = RoundRunner(args.task, args.behavior, recorder=recorder, hand_start=hand_start)
+        out = run_headless(runner, make_driver(runner))
+    finally:
+        if recorder is not None:
+            recorder.close()
+    print(f"task {args.task}, behavior {args.behavior}, hand {hand}")
+    print(f"outcome: {'success' if out['success'] else 'failure'} ({out['reason']})")
+    print(f"failed transfer attempts: {out['failed_attempts']}")
+    print(f"duration: {out['duration_s']:.3f} s")
+    print("phase timings (s):")
+    tl = out["timeline"]
+    for a, b in zip(tl, tl[1:] + [None], strict=False):
+        end = b["t"] if b else out["duration_s"]
+        print(f"  {a['t']:8.3f}  {a['phase']:<10} {a['state']:<18} {end - a['t']:7.3f} s")
+    if args.log:
+        print(f"log: {args.log}")
+    return 0 if out["success"] or not args.check else 1
+
+
+def _salvage(args: argparse.Namespace) -> int:
+    from study.recorder import salvage
+
+    dst = args.out or str(Path(args.file).with_suffix(".salvaged.mcap"))
+    rep = salvage(args.file, dst)
+    last = "nothing" if rep.last_log_time_s is None else f"t = {rep.last_log_time_s:.3f} s"
+    state = "the file was complete" if rep.complete else f"stopped at: {rep.stopped_by}"
+    print(f"salvaged {rep.total} messages up to {last} into {dst} ({state})")
+    for topic, n in sorted(rep.messages.items()):
+        print(f"  {topic}: {n}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from study.export import export_csv
+
+    rep = export_csv(args.study_dir, args.csv)
+    print(f"{rep.rows} rows from {rep.participants} participants -> {rep.csv_path}")
+    for w in rep.warnings:
+        print(f"  warning: {w}")
+    return 0
+
+
+def _track(args: argparse.Namespace) -> int:
+    from app.hand.sources import track_convert, track_info
+
+    if args.track_command == "info":
+        info = track_info(args.source)
+        for k, v in info.items():
+            print(f"{k}: {v}")
+    else:
+        info = track_convert(args.source, args.out)
+        print(f"wrote {args.out}: {info.get('frames')} frames, {info.get('duration_s')} s")
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     ns = argparse.Namespace(
         behavior="both",
@@ -86,6 +194,38 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--out", default="out/validation", help="folder for the PNG and CSV files")
     commands["validate-impedance"] = _validate_impedance
 
+    r = sub.add_parser("replay", help="run one round headless, as fast as possible, and print its outcome")
+    r.add_argument("--task", required=True, choices=["r2h", "h2r", "collab"])
+    r.add_argument("--behavior", required=True, choices=["rigid", "compliant"])
+    r.add_argument(
+        "--hand",
+        required=True,
+        help="a hand track or recording (path, or a name in data/tracks/), or virtual[:VARIANT]",
+    )
+    r.add_argument("--seed", type=int, default=0, help="seed of the virtual participant")
+    r.add_argument("--log", help="write the round to this MCAP file")
+    r.add_argument("--check", action="store_true", help="exit 1 when the round fails")
+    commands["replay"] = _replay
+
+    sv = sub.add_parser("salvage", help="rebuild a valid, indexed MCAP file from one whose writer died")
+    sv.add_argument("file")
+    sv.add_argument("--out", help="output file (default FILE.salvaged.mcap)")
+    commands["salvage"] = _salvage
+
+    ex = sub.add_parser("export", help="long-format CSV of a study: one row per round per statement")
+    ex.add_argument("study_dir")
+    ex.add_argument("--csv", required=True)
+    commands["export"] = _export
+
+    tr = sub.add_parser("track", help="inspect or convert hand tracks and recordings")
+    trs = tr.add_subparsers(dest="track_command", required=True)
+    ti = trs.add_parser("info", help="frames, duration, rate, tracked fraction, hands")
+    ti.add_argument("source")
+    tc = trs.add_parser("convert", help="write any hand source as a HandFrame track")
+    tc.add_argument("source")
+    tc.add_argument("out")
+    commands["track"] = _track
+
     d = sub.add_parser("demo", help="run the main job on its built-in defaults")
     d.add_argument("--out", default="out/demo")
     commands["demo"] = _demo
@@ -103,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as exc:
         print(f"handover {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, RuntimeError) as exc:
         print(f"handover {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

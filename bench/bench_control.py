@@ -31,38 +31,47 @@ def _world(transfer: bool) -> World:
     return w
 
 
+def _measure(label: str, transfer: bool) -> list[Row]:
+    w = _world(transfer)
+    m, d = w.m, w.d
+    ctrl = ImpedanceController(RobotModel("paper"), load_gains("rigid"))
+    step = ctrl.bind(d.qpos[0:9], d.qvel[0:8], d.ctrl)
+    state = mujoco.MjData(m)
+    mujoco.mj_copyData(state, m, d)
+
+    def bare() -> None:
+        mujoco.mj_copyData(d, m, state)
+        for _ in range(N_STEPS):
+            mujoco.mj_step(m, d)
+
+    def controlled() -> None:
+        mujoco.mj_copyData(d, m, state)
+        for _ in range(N_STEPS):
+            step()
+            mujoco.mj_step(m, d)
+
+    controlled()  # compile and warm up
+    t_bare, t_ctl = [], []
+    for _ in range(3):
+        t_bare.append(best_of(bare, 2))
+        t_ctl.append(best_of(controlled, 2))
+    tb, tc = min(t_bare), min(t_ctl)
+    sim_s = N_STEPS * m.opt.timestep
+    return [
+        Row("control", f"{label}: bare mj_step", tb / N_STEPS * 1e6, "us/step"),
+        Row(
+            "control",
+            f"{label}: physics + Pinocchio + law",
+            tc / N_STEPS * 1e6,
+            "us/step",
+            tc / tb,
+            "bare mj_step",
+            "<= 1.5x",
+        ),
+        Row("control", f"{label}: real-time factor (1 kHz)", sim_s / tc, "x real time"),
+    ]
+
+
 def run() -> list[Row]:
-    rows: list[Row] = []
-    for label, transfer in (("free-floating", False), ("transfer (bar in gripper)", True)):
-        w = _world(transfer)
-        m, d = w.m, w.d
-        ctrl = ImpedanceController(RobotModel("paper"), load_gains("rigid"))
-        step = ctrl.bind(d.qpos[0:9], d.qvel[0:8], d.ctrl)
-        state = mujoco.MjData(m)
-        mujoco.mj_copyData(state, m, d)
-
-        def bare() -> None:
-            mujoco.mj_copyData(d, m, state)
-            for _ in range(N_STEPS):
-                mujoco.mj_step(m, d)
-
-        def controlled() -> None:
-            mujoco.mj_copyData(d, m, state)
-            for _ in range(N_STEPS):
-                step()
-                mujoco.mj_step(m, d)
-
-        controlled()  # compile and warm up
-        t_bare, t_ctl = [], []
-        for _ in range(3):
-            t_bare.append(best_of(bare, 2))
-            t_ctl.append(best_of(controlled, 2))
-        tb, tc = min(t_bare), min(t_ctl)
-        sim_s = N_STEPS * m.opt.timestep
-        rows.append(Row("control", f"{label}: bare mj_step", tb / N_STEPS * 1e6, "us/step"))
-        rows.append(
-            Row("control", f"{label}: physics + Pinocchio + law", tc / N_STEPS * 1e6, "us/step", tc / tb,
-                "bare mj_step", "<= 1.5x")
-        )
-        rows.append(Row("control", f"{label}: real-time factor (1 kHz)", sim_s / tc, "x real time"))
-    return rows
+    """Both states, free-floating first."""
+    return _measure("free-floating", False) + _measure("transfer (bar in gripper)", True)

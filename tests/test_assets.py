@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from app.hand.frame import ICUB_JOINTS
-from app.sim.scene import ASSETS_DIR, AssetError, SceneConfig, build_model, load_hand_spec, HandServo
+from app.sim.scene import ASSETS_DIR, AssetError, HandServo, SceneConfig, build_model, load_hand_spec
 from app.sim.world import World
 
 

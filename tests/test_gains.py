@@ -32,7 +32,10 @@ def test_unknown_behaviour_lists_choices() -> None:
     [
         ("[rigid\nstiffness = 1", "not valid TOML"),
         ("[rigid]\nstiffness = [1, 2, 3]\ndamping = [1,1,1,1,1,1]", r"rigid.stiffness: shape \(3,\)"),
-        ("[rigid]\nstiffness = [1, 1, 1, 1, 1, -1]\ndamping = [1,1,1,1,1,1]", "rigid.stiffness: matrix is not positive"),
+        (
+            "[rigid]\nstiffness = [1, 1, 1, 1, 1, -1]\ndamping = [1,1,1,1,1,1]",
+            "rigid.stiffness: matrix is not positive",
+        ),
         ("[rigid]\nstiffness = [1, 1, 1, 1, 1, 1]", "rigid.damping: missing"),
         ("[rigid]\nstiffness = [1, 1, 1, 1, 1, 1]\ndamping = [1,1,1,1,1,1]\nstifness = 2", "unknown fields"),
         ("[rigid]\nstiffness = 'a'\ndamping = [1,1,1,1,1,1]", "rigid.stiffness"),

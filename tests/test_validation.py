@@ -43,12 +43,14 @@ def test_model_prediction_overlaps_the_simulation(results, behavior: str, mode: 
 
 @pytest.mark.parametrize("mode", ["paper", "whole-body"])
 def test_rigid_yields_less_than_compliant(results, mode: str) -> None:
-    assert results[("rigid", mode)].metrics["forced_peak"] < results[("compliant", mode)].metrics["forced_peak"]
+    rigid, compliant = results[("rigid", mode)], results[("compliant", mode)]
+    assert rigid.metrics["forced_peak"] < compliant.metrics["forced_peak"]
 
 
 def test_astrobee_actuation_saturates_under_5_newtons() -> None:
-    r = run_validation(ValidationConfig(behavior="rigid", actuation="astrobee", t_on_s=0.2, t_off_s=1.0,
-                                        duration_s=1.5))
+    r = run_validation(
+        ValidationConfig(behavior="rigid", actuation="astrobee", t_on_s=0.2, t_off_s=1.0, duration_s=1.5)
+    )
     assert r.metrics["saturated_fraction"] > 0.3
     assert r.metrics["min_scale"] < 0.2  # 5 N is six times the 0.85 N the thrusters give on x
 
@@ -63,8 +65,19 @@ def test_bad_config_is_rejected_before_simulating() -> None:
 
 
 def test_cli_writes_figure_and_csv_with_the_simulated_numbers(tmp_path: Path, capsys) -> None:
-    rc = main(["validate-impedance", "--behavior", "rigid", "--t-off", "1.5", "--duration", "2", "--out",
-               str(tmp_path)])
+    rc = main(
+        [
+            "validate-impedance",
+            "--behavior",
+            "rigid",
+            "--t-off",
+            "1.5",
+            "--duration",
+            "2",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     printed = capsys.readouterr().out
     assert "RMS(x_tilde - x_tilde')" in printed

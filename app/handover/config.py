@@ -1,8 +1,9 @@
 """Configuration of a handover round: rates, thresholds, timeouts and poses (SI units, world frame).
 
 Defaults and why:
-- ``control_dt_s = 0.004`` (250 Hz): four times Astrobee's 62.5 Hz GNC rate, so the impedance law
-  and the FSM see contact transients; physics runs at 1 kHz (``physics_dt_s``).
+- ``control_dt_s = 0.01`` (100 Hz): above Astrobee's 62.5 Hz GNC rate; the rigid preset's discrete
+  loop (K_B dt / B_x = 0.13) is far from its stability limit, and the FSM reacts within 10 ms.
+  Physics runs at 1 kHz (``physics_dt_s``); the validation command runs the law at physics rate.
 - ``alpha_mps = 0.05``: the release threshold on the gripper's speed (paper: Edsinger's velocity cue).
   While the robot merely holds the bar under impedance control the gripper moves < 5 mm/s (the hand
   closing around the bar); a person pulling moves it at 0.05-0.3 m/s. Both behaviours yield well
@@ -89,7 +90,7 @@ class HandoverConfig:
     """Everything a round needs besides the task, the behaviour and the hand input."""
 
     physics_dt_s: float = 0.001
-    control_dt_s: float = 0.004
+    control_dt_s: float = 0.01
     alpha_mps: float = 0.05
     beta_m: float = 0.02
     placement_cue: PlacementCue = "either"
@@ -110,8 +111,17 @@ class HandoverConfig:
     motion: MotionLimits = field(default_factory=MotionLimits)
 
     def __post_init__(self) -> None:
-        positive = ("physics_dt_s", "control_dt_s", "alpha_mps", "beta_m", "placement_radius_m",
-                    "wait_timeout_s", "failure_signal_s", "gripper_settle_s", "round_timeout_s")
+        positive = (
+            "physics_dt_s",
+            "control_dt_s",
+            "alpha_mps",
+            "beta_m",
+            "placement_radius_m",
+            "wait_timeout_s",
+            "failure_signal_s",
+            "gripper_settle_s",
+            "round_timeout_s",
+        )
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -123,7 +133,9 @@ class HandoverConfig:
                 f"({self.physics_dt_s} s)"
             )
         if self.placement_cue not in ("proximity", "velocity", "either"):
-            raise ConfigError(f"placement_cue: unknown {self.placement_cue!r}; choose proximity, velocity, either")
+            raise ConfigError(
+                f"placement_cue: unknown {self.placement_cue!r}; choose proximity, velocity, either"
+            )
         if self.actuation not in ("paper", "astrobee"):
             raise ConfigError(f"actuation: unknown {self.actuation!r}; choose paper or astrobee")
         if self.max_grasp_attempts < 1:

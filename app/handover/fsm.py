@@ -95,7 +95,9 @@ TRANSITIONS: dict[State, frozenset[State]] = {
     _S.FAILED: frozenset(),
 }
 # every state that is not terminal may end in FAILED (abort, timeout, object lost)
-TRANSITIONS = {s: (t | {State.FAILED}) if s not in (State.DONE, State.FAILED) else t for s, t in TRANSITIONS.items()}
+TRANSITIONS = {
+    s: (t | {State.FAILED}) if s not in (State.DONE, State.FAILED) else t for s, t in TRANSITIONS.items()
+}
 
 Target = Literal["object_pre", "object", "handover", "retract"]
 Signal = Literal["ready", "failure"] | None
@@ -217,10 +219,17 @@ class HandoverFSM:
         """Failure when the bar floats away held by no one (only once someone had it)."""
         unheld = not (o.robot_holding or o.hand_holding)
         relevant = self._released or self.state in (State.WAIT_FOR_PULL, State.WAIT_FOR_OBJECT, State.HOLD)
-        if unheld and relevant and self.state not in (State.GRASP_OBJECT, State.CLOSE_GRIPPER, State.CHECK_GRASP):
+        if (
+            unheld
+            and relevant
+            and self.state not in (State.GRASP_OBJECT, State.CLOSE_GRIPPER, State.CHECK_GRASP)
+        ):
             if self._unheld_since is None:
                 self._unheld_since = o.t_s
-            if o.t_s - self._unheld_since >= self.cfg.lost_after_s and o.bar_speed_mps > self.cfg.lost_speed_mps:
+            if (
+                o.t_s - self._unheld_since >= self.cfg.lost_after_s
+                and o.bar_speed_mps > self.cfg.lost_speed_mps
+            ):
                 released_to_nobody = self._released and self.delivered_t is None
                 self.failed_attempts += 1  # a transfer that ended with the bar floating away
                 self.fail(o.t_s, "released_into_no_hand" if released_to_nobody else "object_lost")
@@ -302,11 +311,15 @@ class HandoverFSM:
                 if self.task == "collab":
                     self.transition(State.HOLD, t, f"aperture {o.aperture_m * 1e3:.1f} mm > beta")
                 else:
-                    self.transition(State.WAIT_HAND_RELEASE, t, f"aperture {o.aperture_m * 1e3:.1f} mm > beta")
+                    self.transition(
+                        State.WAIT_HAND_RELEASE, t, f"aperture {o.aperture_m * 1e3:.1f} mm > beta"
+                    )
             else:
                 self.failed_attempts += 1
                 self._gripper = "open"
-                self.transition(State.REOPEN, t, f"aperture {o.aperture_m * 1e3:.1f} mm <= beta: failed transfer")
+                self.transition(
+                    State.REOPEN, t, f"aperture {o.aperture_m * 1e3:.1f} mm <= beta: failed transfer"
+                )
         elif s is State.REOPEN:
             self._signal = "failure"
             self.transition(State.SIGNAL_FAILURE, t, "gripper re-opened")
@@ -333,9 +346,8 @@ class HandoverFSM:
         elif s is State.IC_OFF:
             self._target = "retract"
             self.transition(State.RETRACT, t, "impedance control off")
-        elif s is State.RETRACT:
-            if o.arrived or dwell >= c.retract_s:
-                self._check_delivery(o, t)
+        elif s is State.RETRACT and (o.arrived or dwell >= c.retract_s):
+            self._check_delivery(o, t)
         # DONE and FAILED do nothing
 
     def _check_delivery(self, o: Observation, t: float) -> None:

@@ -57,7 +57,9 @@ class PoseMotion:
         d = float(np.linalg.norm(self.p1 - self.p0))
         ang = float(np.linalg.norm(self.dq))
         self.t0 = t0
-        self.T = max(_duration(d, self.lim.v_max, self.lim.a_max), _duration(ang, self.lim.w_max, self.lim.w_max))
+        self.T = max(
+            _duration(d, self.lim.v_max, self.lim.a_max), _duration(ang, self.lim.w_max, self.lim.w_max)
+        )
 
     def _profile(self, t: float) -> tuple[float, float]:
         """Normalised progress u in [0, 1] and its rate (1/s) at time t."""

@@ -97,8 +97,13 @@ class _Move:
 class VirtualParticipant:
     """Reactive virtual participant for one round of ``task``; call ``frame`` once per control step."""
 
-    def __init__(self, task: Task, params: ParticipantParams | None = None, rng: np.random.Generator | None = None,
-                 tremor_m: float = 0.0005) -> None:
+    def __init__(
+        self,
+        task: Task,
+        params: ParticipantParams | None = None,
+        rng: np.random.Generator | None = None,
+        tremor_m: float = 0.0005,
+    ) -> None:
         self.task = task
         self.p = params or ParticipantParams()
         self.rng = rng or np.random.default_rng(0)
@@ -112,6 +117,9 @@ class VirtualParticipant:
         self._attempt = 0
         self._gives_first = task in ("h2r", "collab")
         self._grab_target = self.grab
+        self._t_last: float | None = None
+        self._fingers: F64 | None = None
+        self._fingers_grab = -1.0
 
     # ---- start pose ---------------------------------------------------------------------------------
     def start_pose(self) -> tuple[F64, F64, F64]:
@@ -128,7 +136,9 @@ class VirtualParticipant:
 
     def _move_to(self, target: F64, t: float, speed: float) -> None:
         d = float(np.linalg.norm(target - self.pos))
-        self._move = _Move(self.pos.copy(), np.asarray(target, dtype=float).copy(), t, 1.5 * d / max(speed, 1e-3))
+        self._move = _Move(
+            self.pos.copy(), np.asarray(target, dtype=float).copy(), t, 1.5 * d / max(speed, 1e-3)
+        )
 
     def _moving(self, t: float) -> bool:
         """Advance the current move; True while it lasts."""
@@ -144,15 +154,26 @@ class VirtualParticipant:
         t = v.t_s
         moving = self._moving(t)
         if not moving:
-            if self._gives_first and self.stage in ("wait_signal", "offer", "retry", "wait_robot", "let_go_bar",
-                                                       "back_off"):
+            if self._gives_first and self.stage in (
+                "wait_signal",
+                "offer",
+                "retry",
+                "wait_robot",
+                "let_go_bar",
+                "back_off",
+            ):
                 self._giving_step(v, t)
             else:
                 self._taking_step(v, t)
         # fingers follow the grab target at a finite speed (a person closes in a few tenths of a second)
-        rate = 1.0 / max(self.p.close_s, 1e-3) * 0.004
-        self.grab += float(np.clip(self._grab_target - self.grab, -rate * 2.5, rate * 2.5))
-        fingers = synergy_fingers(self.grab, 0.0, self.retarget)
+        dt = t - self._t_last if self._t_last is not None else 0.0
+        self._t_last = t
+        step = dt / max(self.p.close_s, 1e-3)
+        self.grab += min(max(self._grab_target - self.grab, -step), step)
+        if self._fingers is None or self.grab != self._fingers_grab:
+            self._fingers = synergy_fingers(self.grab, 0.0, self.retarget)
+            self._fingers_grab = self.grab
+        fingers = self._fingers.copy()
         tremor = self.rng.normal(0.0, self.tremor_m, 3) if self.tremor_m > 0 else np.zeros(3)
         return HandFrame(
             t_s=t,
@@ -189,12 +210,18 @@ class VirtualParticipant:
         elif self.stage == "approach":
             self._grab_target = 1.0
             self._go("close", t)
-        elif self.stage == "close" and (v.hand_holding or t - self._t_stage > 1.5) and t - self._t_stage > p.close_s:
+        elif (
+            self.stage == "close"
+            and (v.hand_holding or t - self._t_stage > 1.5)
+            and t - self._t_stage > p.close_s
+        ):
             self._move_to(self.pos + np.array([p.pull_distance, 0.0, 0.0]), t, p.pull_speed)
             self._go("pull", t)
         elif self.stage == "pull":
             self._go("hold", t)
-        elif self.stage == "hold" and p.variant == "let_go" and not v.robot_holding and t - self._t_stage > 0.5:
+        elif (
+            self.stage == "hold" and p.variant == "let_go" and not v.robot_holding and t - self._t_stage > 0.5
+        ):
             self._grab_target = 0.0
             self._move_to(self.pos + np.array([0.05, 0.08, 0.0]), t, p.reach_speed)
             self._go("let_go", t)

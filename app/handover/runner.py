@@ -21,10 +21,10 @@ from app.control.gains import BEHAVIORS, load_gains
 from app.control.impedance import Actuation, ControlOutput, ImpedanceController
 from app.control.model import RobotModel
 from app.hand.frame import HandFrame, sample_track
+from app.hand.retarget import RetargetConfig, synergy_fingers
 from app.handover.config import TASKS, HandoverConfig, Task
 from app.handover.fsm import PHASE, Commands, HandoverFSM, Observation, State
 from app.handover.motion import PoseMotion
-from app.hand.retarget import RetargetConfig, synergy_fingers
 from app.handover.participant import (
     GRASP_IN_PALM,
     HAND_GRIP_ON_BAR,
@@ -36,6 +36,7 @@ from app.handover.participant import (
 from app.sim.scene import SceneConfig
 from app.sim.world import GRIPPER_CLOSED_RAD, GRIPPER_OPEN_RAD, World
 from app.transforms import F64, mat_from_quat, quat_from_rpy
+from study.recorder import RoundRecorder
 
 INSTRUCTIONS: dict[str, str] = {
     "approach": "The robot is on its way. Keep your hand relaxed in front of you.",
@@ -77,8 +78,8 @@ class TrackDriver:
 class _Log:
     """Decimation of the recorder channels (every n-th control step)."""
 
-    controller: int = 1
-    state: int = 5  # /robot, /object, /hand, /tf at 50 Hz with the default 250 Hz control
+    controller: int = 1  # /controller at the control rate (100 Hz by default)
+    state: int = 2  # /robot, /object, /hand, /tf at 50 Hz with the default 100 Hz control
 
 
 class RoundRunner:
@@ -90,7 +91,7 @@ class RoundRunner:
         behavior: str,
         cfg: HandoverConfig | None = None,
         world: World | None = None,
-        recorder: Any | None = None,
+        recorder: RoundRecorder | None = None,
         hand_start: tuple[F64, F64] | None = None,
         log_every: _Log | None = None,
     ) -> None:
@@ -98,7 +99,7 @@ class RoundRunner:
             raise ValueError(f"task: unknown {task!r}; choose one of {', '.join(TASKS)}")
         if behavior not in BEHAVIORS:
             raise ValueError(f"behavior: unknown {behavior!r}; choose one of {', '.join(BEHAVIORS)}")
-        self.task: Task = task  # type: ignore[assignment]
+        self.task: Task = task
         self.behavior = behavior
         self.cfg = cfg or HandoverConfig()
         self.world = world or World(SceneConfig(physics_dt_s=self.cfg.physics_dt_s))
@@ -122,6 +123,7 @@ class RoundRunner:
         self._transfer_err2: list[float] = []
         self._peak_force = 0.0
         self._n_events_logged = 0
+        self._finger_dof = int(self.world.m.joint("finger_left_joint").dofadr[0])
         self._reset(hand_start)
 
     # ---- scene set-up -------------------------------------------------------------------------------
@@ -143,8 +145,11 @@ class RoundRunner:
             w.set_hand_pose(hp, hq)
             w.set_hand_fingers(np.zeros(11))
         else:
-            hp, hq = hand_start if hand_start else (palm_for_bar_point(np.array([0.22, 0.0, HAND_GRIP_ON_BAR])),
-                                                    Q_WORLD_PALM)
+            hp, hq = (
+                hand_start
+                if hand_start
+                else (palm_for_bar_point(np.array([0.22, 0.0, HAND_GRIP_ON_BAR])), Q_WORLD_PALM)
+            )
             w.set_hand_pose(hp, hq)
             w.set_hand_fingers(synergy_fingers(1.0, 0.0, RetargetConfig()))
             # the bar in the hand's grasp, its upper half in the palm
@@ -190,7 +195,9 @@ class RoundRunner:
             self._last_ctrl = out
             tau = out.tau
             if PHASE[self.fsm.state] == "transfer":
-                self._transfer_err2.append(float(out.x_tilde[0] ** 2 + out.x_tilde[1] ** 2 + out.x_tilde[2] ** 2))
+                self._transfer_err2.append(
+                    float(out.x_tilde[0] ** 2 + out.x_tilde[1] ** 2 + out.x_tilde[2] ** 2)
+                )
                 self._peak_force = max(self._peak_force, float(np.linalg.norm(out.F[0:3])))
         else:
             tau, self._arrived = self.motion.wrench(s, w.t)
@@ -228,7 +235,9 @@ class RoundRunner:
         f = self.fsm
         timeline = [{"t": 0.0, "state": State.IDLE.value, "phase": "approach"}]
         for e in f.events:
-            timeline.append({"t": e.t_s, "state": e.to_state, "phase": PHASE[State(e.to_state)], "reason": e.reason})
+            timeline.append(
+                {"t": e.t_s, "state": e.to_state, "phase": PHASE[State(e.to_state)], "reason": e.reason}
+            )
         release_t = f.delivered_t if f.task != "h2r" else f.received_t
         return {
             "success": f.state is State.DONE,
@@ -241,7 +250,9 @@ class RoundRunner:
             "signal_t": f.signal_t,
             "release_t": release_t,
             "peak_force_n": self._peak_force,
-            "gripper_error_rms_m": math.sqrt(float(np.mean(self._transfer_err2))) if self._transfer_err2 else 0.0,
+            "gripper_error_rms_m": math.sqrt(float(np.mean(self._transfer_err2)))
+            if self._transfer_err2
+            else 0.0,
             "aborted": self._aborted,
         }
 
@@ -281,12 +292,13 @@ class RoundRunner:
         along = float(rel @ axis)
         radial = float(np.linalg.norm(rel - along * axis))
         in_gripper = radial < self.cfg.placement_radius_m and abs(along) < 0.11
-        finger_speed = abs(float(w.d.qvel[w.m.joint("finger_left_joint").dofadr[0]]))
+        finger_speed = abs(float(w.d.qvel[self._finger_dof]))
         return Observation(
             t_s=w.t,
             arrived=self._arrived,
             gripper_speed_mps=float(np.linalg.norm(v_site[0:3])),
-            aperture_m=w.gripper_aperture(),
+            # the aperture costs a distance query: measured only where the FSM checks it
+            aperture_m=w.gripper_aperture() if self.fsm.state is State.CHECK_GRASP else math.nan,
             gripper_settled=finger_speed < 0.05,
             bar_in_gripper=in_gripper,
             robot_holding=w.robot_holding,
@@ -328,37 +340,91 @@ class RoundRunner:
         return poses.base(name)
 
     def _log_events(self) -> None:
-        if self.recorder is None:
+        rec = self.recorder
+        if rec is None:
             return
         for e in self.fsm.events[self._n_events_logged :]:
-            self.recorder.log("/fsm", e.t_s, {"t": e.t_s, "from_state": e.from_state, "to_state": e.to_state,
-                                              "reason": e.reason})
+            rec.log(
+                "/fsm",
+                e.t_s,
+                {"t": e.t_s, "from_state": e.from_state, "to_state": e.to_state, "reason": e.reason},
+            )
         self._n_events_logged = len(self.fsm.events)
 
     def _log(self, tau: F64) -> None:
         rec, w, t = self.recorder, self.world, self.world.t
+        assert rec is not None
         if self._n % self.log_every.controller == 0:
             c = self._last_ctrl
             if c is not None:
                 f_est = -c.F  # quasi-static estimate from the impedance model: f_ext ~ K_B xdot - K_D x_tilde
-                rec.log("/controller", t, {"x_tilde": c.x_tilde, "xdot": c.xdot, "u": tau[0:6], "f_ext": f_est,
-                                           "saturated": c.saturated, "ic_on": True})
+                rec.log(
+                    "/controller",
+                    t,
+                    {
+                        "x_tilde": c.x_tilde,
+                        "xdot": c.xdot,
+                        "u": tau[0:6],
+                        "f_ext": f_est,
+                        "saturated": c.saturated,
+                        "ic_on": True,
+                    },
+                )
         if self._n % self.log_every.state == 0:
             s = w.robot_state()
             R = mat_from_quat(s.q_world_base)
-            rec.log("/robot", t, {"p_world_base": s.p_world_base, "q_world_base": s.q_world_base,
-                                  "v_world_base": s.v_world_base, "w_world_base": R @ s.w_body_base,
-                                  "q_arm": s.q_arm, "qd_arm": s.qd_arm, "gripper_aperture": w.gripper_aperture()})
+            rec.log(
+                "/robot",
+                t,
+                {
+                    "p_world_base": s.p_world_base,
+                    "q_world_base": s.q_world_base,
+                    "v_world_base": s.v_world_base,
+                    "w_world_base": R @ s.w_body_base,
+                    "q_arm": s.q_arm,
+                    "qd_arm": s.qd_arm,
+                    "gripper_aperture": w.gripper_aperture(),
+                },
+            )
             bp, bq = w.bar_pose()
-            holder = "both" if (w.robot_holding and w.hand_holding) else (
-                "robot" if w.robot_holding else ("human" if w.hand_holding else "none"))
-            rec.log("/object", t, {"p_world_bar": bp, "q_world_bar": bq, "v_world_bar": w.bar_velocity(),
-                                   "w_world_bar": w.d.qvel[w._bar_vadr + 3 : w._bar_vadr + 6], "holder": holder})
+            holder = (
+                "both"
+                if (w.robot_holding and w.hand_holding)
+                else ("robot" if w.robot_holding else ("human" if w.hand_holding else "none"))
+            )
+            rec.log(
+                "/object",
+                t,
+                {
+                    "p_world_bar": bp,
+                    "q_world_bar": bq,
+                    "v_world_bar": w.bar_velocity(),
+                    "w_world_bar": w.d.qvel[w._bar_vadr + 3 : w._bar_vadr + 6],
+                    "holder": holder,
+                },
+            )
             hp, hq = w.hand_pose()
-            rec.log("/hand", t, {"t": t, "tracked": self.hand_tracked, "p": hp, "q": hq,
-                                 "fingers": w.d.ctrl[w._act_hand], "grab": self.hand_grab, "pinch": 0.0})
-            rec.log_transforms(t, [("world", "astrobee", s.p_world_base, s.q_world_base),
-                                   ("world", "bar", bp, bq), ("world", "hand", hp, hq)])
+            rec.log(
+                "/hand",
+                t,
+                {
+                    "t": t,
+                    "tracked": self.hand_tracked,
+                    "p": hp,
+                    "q": hq,
+                    "fingers": w.d.ctrl[w._act_hand],
+                    "grab": self.hand_grab,
+                    "pinch": 0.0,
+                },
+            )
+            rec.log_transforms(
+                t,
+                [
+                    ("world", "astrobee", s.p_world_base.tolist(), s.q_world_base.tolist()),
+                    ("world", "bar", bp.tolist(), bq.tolist()),
+                    ("world", "hand", hp.tolist(), hq.tolist()),
+                ],
+            )
 
 
 def run_headless(

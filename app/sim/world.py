@@ -101,11 +101,9 @@ class World:
         return float(self.m.opt.timestep)
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps, applying the current external force each step."""
-        d = self.d
-        for _ in range(n):
-            d.qfrc_applied[:] = self._qfrc_ext
-            mujoco.mj_step(self.m, d)
+        """Advance ``n`` physics steps (one call into MuJoCo), with the current external force."""
+        self.d.qfrc_applied[:] = self._qfrc_ext
+        mujoco.mj_step(self.m, self.d, n)
 
     def forward(self) -> None:
         """Recompute positions and velocities derived quantities without stepping."""
