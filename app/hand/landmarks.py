@@ -61,7 +61,8 @@ class LandmarkConfig:
 
     labels: "selfie" (legacy MediaPipe: the label names the opposite hand of the image's geometry) or
         "true" (the label is the hand's side in the image).
-    image_mirrored: the frames given to MediaPipe were mirrored left-right.
+    image_mirrored: the frames given to MediaPipe were mirrored left-right (a stream header's
+        ``mirrored`` overrides it).
     position: "image" (pinhole estimate) or "fixed".
     hfov_deg: horizontal field of view of the camera, degrees.
     image_aspect: width / height of the frames (a stream header's image_size overrides it).
@@ -126,12 +127,13 @@ class LandmarkParser:
     strict: bool = True
     fps: float | None = None
     aspect: float | None = None
+    mirrored: bool | None = None
     _t0: float | None = None
     _last: float | None = None
     _index: int = 0
 
     def header(self, rec: dict[str, Any]) -> None:
-        """Take image size and fps from a stream header."""
+        """Take image size, fps and mirroring from a stream header (they override the config)."""
         size = rec.get("image_size")
         if (
             isinstance(size, list)
@@ -142,6 +144,8 @@ class LandmarkParser:
         fps = rec.get("fps")
         if isinstance(fps, int | float) and fps > 0:
             self.fps = float(fps)
+        if isinstance(rec.get("mirrored"), bool):
+            self.mirrored = rec["mirrored"]
 
     def _time(self, rec: dict[str, Any], where: str) -> float:
         t = rec.get("t")
@@ -197,7 +201,7 @@ class LandmarkParser:
         if isinstance(label, str) and label.lower() in ("left", "right"):
             lab: Side = "left" if label.lower() == "left" else "right"
             side = other_side(lab) if self.config.labels == "selfie" else lab
-        if self.config.image_mirrored:
+        if self.config.image_mirrored if self.mirrored is None else self.mirrored:
             world = world * np.array([-1.0, 1.0, 1.0])
             if image is not None:
                 image = image * np.array([-1.0, 1.0, 1.0]) + np.array([1.0, 0.0, 0.0])
