@@ -129,3 +129,33 @@ def test_hand_config_from_dict() -> None:
 def test_hand_config_errors_name_the_field(data: dict[str, object], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         HandConfig.from_dict(data)
+
+
+def test_cli_functions(tmp_path: Path) -> None:
+    import io
+
+    from app.hand.cli import load_hand_config, track_convert_command, track_info_command
+
+    buf = io.StringIO()
+    assert track_info_command(str(GRIP), out=buf) == 0
+    text = buf.getvalue()
+    assert "frames           641" in text and "0 hand(s): 11" in text
+    buf = io.StringIO()
+    assert track_info_command(str(PINCH), as_json=True, out=buf) == 0
+    assert json.loads(buf.getvalue())["frames"] == 133
+    cfg = tmp_path / "hand.toml"
+    cfg.write_text('[hand]\nsim_side = "right"\n[hand.filter]\nhold_s = 0.3\n')
+    assert load_hand_config(cfg).filter.hold_s == 0.3
+    out = tmp_path / "grip.jsonl"
+    buf = io.StringIO()
+    assert track_convert_command(str(GRIP), str(out), config=str(cfg), out=buf) == 0
+    assert "wrote 641 frames" in buf.getvalue() and len(read_track(out)) == 641
+    bad = tmp_path / "bad.ldj"
+    bad.write_text('{"version": 1}\n{"timestamp": 1, "hands": [], "pointables": []}\n{not json\n')
+    buf = io.StringIO()
+    assert track_info_command(str(bad), out=buf) == 2
+    assert buf.getvalue().startswith("error: ") and "bad.ldj:3" in buf.getvalue()
+    cfg.write_text("[hand]\nmirror = 'sometimes'\n")
+    buf = io.StringIO()
+    assert track_info_command(str(GRIP), config=str(cfg), out=buf) == 2
+    assert "hand.mirror" in buf.getvalue()

@@ -1,0 +1,111 @@
+"""The hand commands of the ``handover`` CLI, as plain functions for ``app/cli.py`` to wire:
+
+- ``handover track info SOURCE [--json] [--config FILE] [--listen S]`` -> ``track_info_command``
+- ``handover track convert SOURCE OUT [--config FILE] [--listen S]`` -> ``track_convert_command``
+- ``handover webcam [ARGS...]`` -> ``webcam_command`` (runs the MediaPipe helper in ``.venv-webcam``)
+
+Each returns the process exit status and writes to the given text stream; errors in the input are
+reported as one line naming the file and frame (exit status 2), never as a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any, TextIO
+
+from app.hand.frame import TrackError
+from app.hand.pipeline import HandConfig
+from app.hand.sources import track_convert, track_info
+
+__all__ = [
+    "WEBCAM_HELPER",
+    "WEBCAM_PYTHON",
+    "load_hand_config",
+    "track_convert_command",
+    "track_info_command",
+    "webcam_command",
+]
+
+REPO = Path(__file__).resolve().parents[2]
+WEBCAM_PYTHON = REPO / ".venv-webcam" / "bin" / "python"
+WEBCAM_HELPER = REPO / "tools" / "webcam" / "webcam_landmarks.py"
+WEBCAM_SETUP = "python3 -m venv .venv-webcam && .venv-webcam/bin/pip install -r tools/webcam/requirements.txt"
+
+
+def load_hand_config(path: str | Path | None) -> HandConfig:
+    """HandConfig from the ``[hand]`` table of a TOML file (or the whole file); defaults for None."""
+    if path is None:
+        return HandConfig()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ValueError(f"{p}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{p}: not TOML ({exc})") from None
+    table = data.get("hand", data)
+    try:
+        return HandConfig.from_dict(table)
+    except ValueError as exc:
+        raise ValueError(f"{p}: {exc}") from None
+
+
+def _format_info(info: dict[str, Any]) -> str:
+    lines = [
+        f"source           {info['source']}",
+        f"frames           {info['frames']}",
+        f"duration         {info['duration_s']:.3f} s",
+        f"rate             {info['rate_hz']:.2f} Hz",
+        f"tracked          {info['tracked_frames']} frames ({100.0 * info['tracked_fraction']:.1f} %)",
+        f"sides            {', '.join(info['sides']) or '-'}",
+    ]
+    if "hands_per_frame" in info:
+        hist = ", ".join(f"{k} hand(s): {v}" for k, v in info["hands_per_frame"].items())
+        lines.append(f"device frames    {info['device_frames']} ({hist})")
+        lines.append(f"dropped hands    {info['dropped_hands']} (invalid: NaN, out of range, ...)")
+    meta = info.get("meta") or {}
+    if meta:
+        lines.append("metadata         " + json.dumps(meta, sort_keys=True, default=str))
+    return "\n".join(lines)
+
+
+def track_info_command(
+    source: str,
+    as_json: bool = False,
+    config: str | None = None,
+    listen_s: float = 5.0,
+    out: TextIO = sys.stdout,
+) -> int:
+    """Print what a hand source holds (frames, duration, rate, tracked fraction, sides)."""
+    try:
+        info = track_info(source, load_hand_config(config), live_s=listen_s)
+    except (TrackError, ValueError) as exc:
+        out.write(f"error: {exc}\n")
+        return 2
+    out.write((json.dumps(info, indent=2, default=str) if as_json else _format_info(info)) + "\n")
+    return 0
+
+
+def track_convert_command(
+    source: str, out_path: str, config: str | None = None, listen_s: float = 5.0, out: TextIO = sys.stdout
+) -> int:
+    """Convert a hand source to a HandFrame track file (``.jsonl``)."""
+    try:
+        info = track_convert(source, out_path, load_hand_config(config), live_s=listen_s)
+    except (TrackError, ValueError) as exc:
+        out.write(f"error: {exc}\n")
+        return 2
+    out.write(f"wrote {info['frames']} frames ({info['duration_s']:.2f} s) to {info['out']}\n")
+    return 0
+
+
+def webcam_command(args: list[str], out: TextIO = sys.stderr) -> int:
+    """Run the webcam helper with ``args`` in its own venv; explains the one-time setup if it is missing."""
+    if not WEBCAM_PYTHON.exists():
+        out.write(f"the webcam helper needs its own environment; create it once with:\n  {WEBCAM_SETUP}\n")
+        return 2
+    return subprocess.call([str(WEBCAM_PYTHON), str(WEBCAM_HELPER), *args], cwd=REPO)
