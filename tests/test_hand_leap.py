@@ -344,3 +344,20 @@ def test_a_mirroring_anchor_is_undone_by_mirror_auto() -> None:
     assert_frames_equal(got, ref)
     kept = frames_of(PINCH, HandConfig(leap_anchor=flip, mirror="never"))
     assert all(f.side == "left" for f in kept)
+
+
+def test_two_hands_select_by_side(tmp_path: Path) -> None:
+    frames = unpacked_pinch_frames()
+    for f in frames:
+        left = json.loads(json.dumps(f["hands"][0]))
+        left.update(id=99, type="left", palmPosition=[-150.0, 180.0, 20.0], pinchStrength=0.0)
+        f["hands"].insert(0, left)  # the left hand comes first in the list
+    path = tmp_path / "two.json"
+    path.write_text(json.dumps(frames))
+    ref = frames_of(PINCH)
+    assert_frames_equal(frames_of(path), ref)  # select="sim_side": the right hand drives the sim
+    lefty = frames_of(path, HandConfig(select="left"))
+    assert all(f.side == "right" and f.tracked for f in lefty)  # the left hand, mirrored onto the right
+    p = np.array([f.p_world_palm for f in lefty])
+    assert np.all(p[:, 1] > 0.1)  # Leap x = -150 mm (left of the device), mirrored to the right (+y)
+    assert read_leap_recording(path).samples[0].n_hands == 2
