@@ -1,0 +1,275 @@
+"""What a session's loop runs: the ``Activity`` protocol, the round factory hook, the practice activity.
+
+An Activity owns the World it was given and advances it one control period per ``tick``; the session
+loop (``app.web._session``) is the only caller, from its own thread. ``status()`` is what the views
+show: a JSON-able dict with the keys of ``STATUS_KEYS`` (participant-facing text only in
+``instruction``, never a behaviour's name).
+
+The round runner (the FSM, controller and recorder in ``app.handover``) comes in through one
+``RoundFactory``: ``make_round(world, task, behavior, hand_source, recorder_path, seed) -> Activity``.
+``default_round_factory()`` imports ``app.handover.runner.make_round`` when it exists.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import mujoco
+import numpy as np
+
+from app.hand.frame import HandFrame
+from app.hand.source import HandSource
+from app.sim.scene import HAND_PALM_BODY
+from app.sim.world import World
+from app.transforms import F64, mat_from_quat, quat_conj, quat_mul
+
+__all__ = [
+    "STATUS_KEYS",
+    "Activity",
+    "PracticeActivity",
+    "RoundFactory",
+    "RoundRunnerMissing",
+    "contact_normal_force",
+    "default_round_factory",
+]
+
+#: Keys every ``Activity.status()`` dict carries (extra keys are allowed and ignored by the views).
+STATUS_KEYS = (
+    "phase",  # "approach" | "transfer" | "retraction" | "practice" | "done"
+    "state",  # the FSM state name (experimenter only)
+    "instruction",  # participant-facing text; never names the behaviour
+    "t_s",  # seconds of simulated time since the activity started
+    "signal",  # None | "ready" | "failure"
+    "contact_force_n",  # N, total normal contact force on the participant's hand
+    "failed_attempts",
+    "gripper_error_m",  # m, |x_d - x| of the gripper position
+    "interaction_force_n",  # N, force between the bar and the robot's gripper
+)
+
+
+class Activity(Protocol):
+    """One thing a session runs: the practice, a round, the idle scene between rounds.
+
+    ``world`` is the activity's own World; ``control_dt_s`` (s) is the simulated time one ``tick``
+    advances (physics sub-steps inside). ``hand`` is the newest HandFrame of the session's input, or
+    None when there is none yet. ``result()`` is the outcome dict once ``finished`` (``success``
+    bool, ``reason`` str|None, ``failed_attempts`` int, ``duration_s``, anything else JSON-able).
+    """
+
+    world: World
+    control_dt_s: float
+
+    def tick(self, hand: HandFrame | None) -> None: ...
+
+    @property
+    def finished(self) -> bool: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+    def abort(self, reason: str) -> None: ...
+
+    def result(self) -> dict[str, Any] | None: ...
+
+
+class RoundFactory(Protocol):
+    """Builds the Activity of one round (``app.handover.runner.make_round`` has this signature).
+
+    task: "r2h" | "h2r" | "collab"; behavior: "rigid" | "compliant"; recorder_path: the round's MCAP
+    file (from ``Participant.begin_round``); seed: the round's seed (uint32).
+    """
+
+    def __call__(
+        self,
+        world: World,
+        task: str,
+        behavior: str,
+        hand_source: HandSource | None,
+        recorder_path: Path,
+        seed: int,
+    ) -> Activity: ...
+
+
+class RoundRunnerMissing(RuntimeError):
+    """No round runner is installed (``app.handover.runner.make_round`` cannot be imported)."""
+
+
+def default_round_factory() -> RoundFactory:
+    """``app.handover.runner.make_round``, imported when a round starts (not at import time).
+
+    Until the runner exists, starting a round raises RoundRunnerMissing, which the session reports
+    to the experimenter (the practice still runs).
+    """
+
+    def make_round(
+        world: World,
+        task: str,
+        behavior: str,
+        hand_source: HandSource | None,
+        recorder_path: Path,
+        seed: int,
+    ) -> Activity:
+        try:
+            runner = importlib.import_module("app.handover.runner")
+            factory: Callable[..., Activity] = runner.make_round
+        except (ImportError, AttributeError) as exc:
+            raise RoundRunnerMissing(
+                f"no round runner: app.handover.runner.make_round is not available ({exc}); "
+                "pass make_round= to serve()"
+            ) from None
+        return factory(world, task, behavior, hand_source, recorder_path, seed)
+
+    return make_round
+
+
+def contact_normal_force(m: mujoco.MjModel, d: mujoco.MjData, geom_mask: np.ndarray) -> float:
+    """Sum of the normal forces (N) of the active contacts that involve a geom with ``geom_mask`` True."""
+    n = int(d.ncon)
+    if n == 0:
+        return 0.0
+    g1 = d.contact.geom1[:n]
+    g2 = d.contact.geom2[:n]
+    hits = np.flatnonzero(geom_mask[g1] | geom_mask[g2])
+    total = 0.0
+    f6 = np.zeros(6)
+    for i in hits:
+        mujoco.mj_contactForce(m, d, int(i), f6)
+        total += abs(float(f6[0]))
+    return total
+
+
+def _subtree_geoms(m: mujoco.MjModel, root_body: int) -> np.ndarray:
+    """Boolean mask over geoms whose body lies in the tree rooted at ``root_body``'s root."""
+    root = int(m.body_rootid[root_body])
+    return np.asarray(m.body_rootid[m.geom_bodyid] == root)
+
+
+class PracticeActivity:
+    """Free practice: the hand follows the input, the robot holds its pose, the bar floats.
+
+    practice_s: duration (s of simulated time) after which ``finished`` becomes True (``math.inf``
+    for an open-ended idle scene between rounds). The robot base is held at its initial pose by a
+    critically damped PD law on the body wrench (kp_n_m N/m, kr_nm_rad N m/rad). The bar starts at
+    rest at ``p_world_bar`` (m), upright (its axis along world z); None leaves the bar where it is.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        practice_s: float = 600.0,
+        control_dt_s: float = 0.004,
+        *,
+        phase: str = "practice",
+        instruction: str = (
+            "Practice: move your hand to the bar, close the grasp to hold it, open it to let go. "
+            "Take your time."
+        ),
+        p_world_bar: F64 | None = None,
+        kp_n_m: float = 20.0,
+        kr_nm_rad: float = 1.0,
+    ) -> None:
+        if not (practice_s >= 0.0):
+            raise ValueError(f"practice_s: {practice_s!r} s must be >= 0")
+        steps = control_dt_s / world.dt
+        if control_dt_s <= 0 or abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+            raise ValueError(
+                f"control_dt_s: {control_dt_s} s is not a positive multiple of the physics step {world.dt} s"
+            )
+        self.world = world
+        self.control_dt_s = float(control_dt_s)
+        self.practice_s = float(practice_s)
+        self.phase = phase
+        self.instruction = instruction
+        self._steps = int(round(steps))
+        self._t = 0.0
+        self._abort_reason: str | None = None
+        st = world.robot_state()
+        self._p0 = st.qpos[0:3].copy()
+        self._q0 = st.qpos[3:7].copy()
+        self._grasp0 = world.site_pose()[0]
+        m = world.m
+        mass = float(m.body_subtreemass[world.base_body])
+        inertia = float(np.max(m.body_inertia[world.base_body]))
+        self._kp, self._kd = kp_n_m, 2.0 * math.sqrt(kp_n_m * mass)
+        self._kr, self._kw = kr_nm_rad, 2.0 * math.sqrt(kr_nm_rad * inertia)
+        self._hand_geoms = (
+            _subtree_geoms(m, m.body(HAND_PALM_BODY).id) if world.has_hand else np.zeros(m.ngeom, bool)
+        )
+        self._robot_geoms = _subtree_geoms(m, world.base_body)
+        self._contact_n = 0.0
+        self._robot_contact_n = 0.0
+        if p_world_bar is not None:
+            world.set_bar_pose(np.asarray(p_world_bar, dtype=float), np.array([1.0, 0.0, 0.0, 0.0]))
+        world.set_signal(None)
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time since the start (s)."""
+        return self._t
+
+    @property
+    def remaining_s(self) -> float:
+        """Practice time left (s); inf for an open-ended activity."""
+        return max(0.0, self.practice_s - self._t)
+
+    def tick(self, hand: HandFrame | None) -> None:
+        """Follow the hand (when tracked), hold the robot, step physics for one control period."""
+        if self.finished:
+            return
+        w = self.world
+        if w.has_hand and hand is not None and hand.tracked:
+            w.set_hand_target(hand.p_world_palm, hand.q_world_palm)
+            w.set_hand_fingers(hand.fingers)
+        w.set_base_wrench(self._hold_wrench())
+        w.step(self._steps)
+        self._t += self.control_dt_s
+        self._contact_n = contact_normal_force(w.m, w.d, self._hand_geoms)
+        self._robot_contact_n = contact_normal_force(w.m, w.d, self._robot_geoms)
+
+    def _hold_wrench(self) -> F64:
+        st = self.world.robot_state_view()
+        p, q = st.qpos[0:3], st.qpos[3:7]
+        v_world, w_body = st.qvel[0:3], st.qvel[3:6]
+        R = mat_from_quat(q)
+        f_world = self._kp * (self._p0 - p) - self._kd * v_world
+        q_err = quat_mul(self._q0, quat_conj(q))  # world-frame rotation from now to the held pose
+        e_world = 2.0 * (q_err[1:4] if q_err[0] >= 0 else -q_err[1:4])
+        tau_body = self._kr * (R.T @ e_world) - self._kw * w_body
+        return np.concatenate([R.T @ f_world, tau_body])
+
+    @property
+    def finished(self) -> bool:
+        return self._abort_reason is not None or self._t >= self.practice_s - 1e-9
+
+    def abort(self, reason: str) -> None:
+        """End now (e.g. the experimenter skipped the practice); ``reason`` goes into the result."""
+        if self._abort_reason is None:
+            self._abort_reason = str(reason)
+
+    def status(self) -> dict[str, Any]:
+        p_grasp, _ = self.world.site_pose()
+        return {
+            "phase": self.phase,
+            "state": "free" if not self.finished else "done",
+            "instruction": self.instruction,
+            "t_s": self._t,
+            "remaining_s": self.remaining_s,
+            "signal": self.world.signal,
+            "contact_force_n": self._contact_n,
+            "failed_attempts": 0,
+            "gripper_error_m": float(np.linalg.norm(p_grasp - self._grasp0)),
+            "interaction_force_n": self._robot_contact_n,
+        }
+
+    def result(self) -> dict[str, Any] | None:
+        if not self.finished:
+            return None
+        return {
+            "success": True,
+            "reason": self._abort_reason,
+            "failed_attempts": 0,
+            "duration_s": self._t,
+        }

@@ -1,0 +1,370 @@
+"""The experimenter's dashboard: token login, sessions, timeline, live plots, a session's scene, controls.
+
+A new client sees only the login form. ``secrets.compare_digest`` checks the token; after five wrong
+tokens a client is refused for ``LOCKOUT_S`` seconds, and every refusal is a notice on the dashboard.
+Every control callback checks again that the client that sent the event logged in (a GUI event from
+any other client is refused and reported), then puts a ``Command`` on the chosen session's queue:
+nothing here touches a simulation. The tables, plots and the scene are refreshed by the server's
+one scene worker (``ExperimenterApp.update``).
+"""
+
+from __future__ import annotations
+
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import viser
+
+from app.web._gui import LiteralColor, set_value
+from app.web._scene import GeomTable, SceneStream
+from app.web._session import Command, CommandKind, Session, SessionManager, list_participants
+from study.store import StoreError
+
+__all__ = ["ExperimenterApp", "LOCKOUT_S", "MAX_TOKEN_TRIES"]
+
+MAX_TOKEN_TRIES = 5
+LOCKOUT_S = 30.0
+_TABLE_PERIOD_S = 0.25
+_PARTICIPANTS_PERIOD_S = 2.0
+_NONE = "(no session)"
+_CONTROLS: tuple[tuple[str, CommandKind, LiteralColor, Any], ...] = (
+    ("Start round", "start_round", "green", viser.Icon.PLAYER_PLAY),
+    ("Abort round", "abort_round", "red", viser.Icon.PLAYER_STOP),
+    ("Repeat round", "repeat_round", "orange", viser.Icon.REPEAT),
+    ("Mark failure", "mark_failure", "yellow", viser.Icon.FLAG),
+    ("Skip practice", "skip_practice", "blue", viser.Icon.PLAYER_SKIP_FORWARD),
+    ("End session", "end_session", "dark", viser.Icon.DOOR_EXIT),
+)
+
+
+def _hms(wall_s: float) -> str:
+    return time.strftime("%H:%M:%S", time.localtime(wall_s))
+
+
+def _p99_ms(x: np.ndarray) -> float:
+    return float(np.percentile(x, 99) * 1e3) if len(x) else 0.0
+
+
+def _md_escape(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+class DashboardView:
+    """One logged-in experimenter client (module docstring)."""
+
+    def __init__(self, app: ExperimenterApp, client: viser.ClientHandle) -> None:
+        self.app = app
+        self.client = client
+        self.closed = False
+        self.selected: Session | None = None
+        self._stream: SceneStream | None = None
+        self._next_table = 0.0
+        self._next_participants = 0.0
+        self._notices_seen = len(app.manager.notices)
+        self._options: tuple[str, ...] = (_NONE,)
+
+    def build(self) -> None:
+        gui, app = self.client.gui, self.app
+        cam = self.client.camera
+        cam.up_direction = (0.0, 0.0, 1.0)
+        cam.position = (0.35, -2.0, 0.75)
+        cam.look_at = (-0.55, 0.0, 0.0)
+        gui.add_markdown(
+            f"## Experimenter dashboard\nStudy **{app.manager.study.name}**: "
+            f"{app.manager.study.n_rounds} rounds per participant. Participants open "
+            f"[{app.participant_url}]({app.participant_url})."
+        )
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Sessions", viser.Icon.USERS):
+            self._sessions_md = gui.add_markdown("No session yet.")
+            self._select = gui.add_dropdown("Session", self._options, initial_value=_NONE)
+            self._selected_md = gui.add_markdown("")
+            self._reason = gui.add_text("Reason", "", hint="written to the round's outcome and the timeline")
+            self._buttons = []
+            for label, kind, color, icon in _CONTROLS:
+                b = gui.add_button(label, color=color, icon=icon)
+                b.on_click(self._control_callback(kind))
+                self._buttons.append(b)
+            t0 = np.zeros(2)
+            self._err_plot = gui.add_uplot(
+                data=(t0, np.zeros(2)),
+                series=({"label": "t (s)"}, {"label": "gripper error (mm)", "stroke": "#1c7ed6", "width": 2}),
+                title="Gripper position error",
+                height=150,
+            )
+            self._force_plot = gui.add_uplot(
+                data=(t0, np.zeros(2)),
+                series=(
+                    {"label": "t (s)"},
+                    {"label": "interaction force (N)", "stroke": "#e8590c", "width": 2},
+                ),
+                title="Interaction force",
+                height=150,
+            )
+            self._timeline_md = gui.add_markdown("")
+        with tabs.add_tab("Participants", viser.Icon.ID):
+            self._new_code = gui.add_text("New code", "", hint="leave empty for a random code")
+            self._create = gui.add_button("Create participant", icon=viser.Icon.USER_PLUS)
+            self._create.on_click(self._on_create)
+            self._created_md = gui.add_markdown("")
+            self._participants_md = gui.add_markdown("")
+        with tabs.add_tab("Log", viser.Icon.LIST):
+            self._log_md = gui.add_markdown("")
+        self._select.on_update(self._on_select)
+
+    # ---- callbacks ------------------------------------------------------------------------------------
+    def _control_callback(self, kind: CommandKind) -> Callable[[Any], None]:
+        def cb(event: Any) -> None:
+            self._control(event, kind)
+
+        return cb
+
+    def _control(self, event: Any, kind: CommandKind) -> None:
+        if not self.app.authorized(event, kind):
+            return
+        s = self.selected
+        if s is None:
+            self.client.add_notification(
+                "No session chosen", "Choose a session first.", auto_close_seconds=3.0
+            )
+            return
+        reason = self._reason.value.strip() or "by the experimenter"
+        s.submit(Command(kind, "experimenter", {"reason": reason}))
+        self.app.manager.notice(f"{s.id}: {kind.replace('_', ' ')} requested ({reason})")
+
+    def _on_select(self, event: Any) -> None:
+        if not self.app.authorized(event, "select session"):
+            return
+        self.selected = self.app.manager.get(self._select.value)
+
+    def _on_create(self, event: Any) -> None:
+        if not self.app.authorized(event, "create participant"):
+            return
+        code = self._new_code.value.strip() or self.app.new_code()
+        try:
+            self.app.manager.create_participant(code)
+        except StoreError as exc:
+            self._created_md.content = f"Not created: {exc}"
+            return
+        set_value(self._new_code, "")
+        self._created_md.content = f"Created participant code: **`{code}`**"
+        self._next_participants = 0.0
+
+    # ---- refresh (scene worker) ----------------------------------------------------------------------
+    def update(self, now: float) -> None:
+        if self.closed:
+            return
+        with self.client.atomic():
+            self._push_scene()
+            if now >= self._next_table:
+                self._next_table = now + _TABLE_PERIOD_S
+                self._tables(now)
+        self.client.flush()
+
+    def _push_scene(self) -> None:
+        s = self.selected
+        if s is None:
+            return
+        if self._stream is None:
+            self._stream = SceneStream(self.client.scene, self.app.table, root="/session")
+            self._stream.build(s.snapshot)
+            self._stream_of = s
+        elif self._stream_of is not s:
+            self._stream_of = s
+            self._stream.reset()
+        self._stream.push(s.snapshot)
+
+    def _tables(self, now: float) -> None:
+        m = self.app.manager
+        sessions = m.sessions()
+        codes = tuple(s.id for s in sessions)
+        if (_NONE, *codes) != self._options:
+            self._options = (_NONE, *codes)
+            current = self._select.value
+            self._select.options = self._options
+            if current not in self._options:
+                set_value(self._select, _NONE)
+        if self.selected is None and codes and self._select.value == _NONE:
+            set_value(self._select, codes[-1])
+            self.selected = sessions[-1]
+        rows = [
+            "| code | round | task | behaviour | phase / state | failures | marked | client | late p99 |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for s in sessions:
+            st = s.status
+            k = "-" if s.round_index is None else f"{s.round_index + 1}/{s.n_rounds}"
+            state = s.phase + (f" / {st.get('state')}" if st.get("state") and s.phase == "round" else "")
+            if s.paused:
+                state += " (paused)"
+            rows.append(
+                f"| `{s.id}` | {k} | {s.task or '-'} | {s.behaviour or '-'} | {_md_escape(state)} | "
+                f"{st.get('failed_attempts', 0) if s.phase == 'round' else s.failed_attempts} | "
+                f"{s.marked_failures} | {'yes' if s.attached else 'no'} | {_p99_ms(s.lateness_s()):.2f} ms |"
+            )
+        self._sessions_md.content = "\n".join(rows) if sessions else "No session yet."
+        sel = self.selected
+        if sel is not None:
+            s = sel
+            st = s.status
+            err = f"\n\n**Error:** {_md_escape(s.error)}" if s.error else ""
+            self._selected_md.content = (
+                f"**{s.id}**: {s.phase}, round {'-' if s.round_index is None else s.round_index + 1}"
+                f" (attempt {s.attempt or '-'}), answered {s.answered}/{s.n_rounds}, "
+                f"t = {float(st.get('t_s', 0.0)):.1f} s, input {s.feed.label}{err}"
+            )
+            data = s.plots.arrays()
+            if len(data) >= 2:
+                t = data[:, 0]
+                self._err_plot.data = (t, data[:, 1] * 1e3)
+                self._force_plot.data = (t, data[:, 2])
+            events = list(s.events)[-14:]
+            self._timeline_md.content = "**Timeline**\n\n" + "\n".join(
+                f"- {_hms(e.wall_s)} {'**' + e.level + '**: ' if e.level != 'info' else ''}"
+                f"{_md_escape(e.text.splitlines()[0])}"
+                for e in reversed(events)
+            )
+        notices = list(m.notices)
+        self._log_md.content = (
+            "\n".join(f"- {_hms(w)} {lvl}: {_md_escape(text)}" for w, lvl, text in reversed(notices[-40:]))
+            or "Nothing yet."
+        )
+        fresh = notices[self._notices_seen :] if len(notices) >= self._notices_seen else notices
+        self._notices_seen = len(notices)
+        for _w, lvl, text in fresh:
+            if lvl == "error":
+                self.client.add_notification(
+                    "Session error", text[:300], color="red", auto_close_seconds=15.0
+                )
+        if now >= self._next_participants:
+            self._next_participants = now + _PARTICIPANTS_PERIOD_S
+            parts = list_participants(m.store)
+            lines = ["| code | answered | next round |", "|---|---|---|"]
+            for p in parts:
+                if "error" in p:
+                    lines.append(f"| `{p['code']}` | error | {_md_escape(p['error'])} |")
+                else:
+                    nxt = "done" if p["next_round"] is None else p["next_round"] + 1
+                    lines.append(f"| `{p['code']}` | {p['answered']}/{p['rounds']} | {nxt} |")
+            self._participants_md.content = "\n".join(lines) if parts else "No participant yet."
+
+
+class _LoginForm:
+    def __init__(self, app: ExperimenterApp, client: viser.ClientHandle) -> None:
+        gui = client.gui
+        self.md = gui.add_markdown(
+            "## Experimenter dashboard\nEnter the token printed in the terminal where the server runs."
+        )
+        self.token = gui.add_text("Token", "")
+        self.button = gui.add_button("Log in", icon=viser.Icon.LOGIN)
+        self.error = gui.add_markdown("")
+        self.button.on_click(lambda e: app.login(client, e))
+
+    def remove(self) -> None:
+        for h in (self.md, self.token, self.button, self.error):
+            h.remove()
+
+
+class ExperimenterApp:
+    """The experimenter server's callbacks and views (module docstring)."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        manager: SessionManager,
+        table: GeomTable,
+        token: str,
+        participant_url: str,
+    ) -> None:
+        if len(token) < 8:
+            raise ValueError("the experimenter token must have at least 8 characters")
+        self.server = server
+        self.manager = manager
+        self.table = table
+        self._token = token
+        self.participant_url = participant_url
+        self.views: dict[int, DashboardView] = {}
+        self._forms: dict[int, _LoginForm] = {}
+        self._authed: set[int] = set()
+        self._tries: dict[int, list[float]] = {}
+        self._lock = threading.Lock()
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
+
+    def new_code(self) -> str:
+        """A fresh random participant code (P + 6 unambiguous characters)."""
+        alphabet = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
+        existing = set(self.manager.store.participants())
+        while True:
+            code = "P" + "".join(secrets.choice(alphabet) for _ in range(6))
+            if code not in existing:
+                return code
+
+    def authorized(self, event: Any, what: str) -> bool:
+        """True when the event's client logged in; otherwise refuse and report."""
+        cid = getattr(event, "client_id", None)
+        with self._lock:
+            ok = cid in self._authed
+        if not ok:
+            self.manager.notice(f"refused {what!r} from a client without the token (client {cid})", "warning")
+        return ok
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._forms[client.client_id] = _LoginForm(self, client)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._authed.discard(client.client_id)
+            self._forms.pop(client.client_id, None)
+            view = self.views.pop(client.client_id, None)
+        if view is not None:
+            view.closed = True
+
+    def login(self, client: viser.ClientHandle, event: Any) -> None:
+        cid = client.client_id
+        if event.client_id != cid:
+            self.manager.notice(f"login event for client {cid} came from client {event.client_id}", "warning")
+            return
+        with self._lock:
+            form = self._forms.get(cid)
+            tries = [t for t in self._tries.get(cid, []) if time.monotonic() - t < LOCKOUT_S]
+            self._tries[cid] = tries
+        if form is None:
+            return
+        if len(tries) >= MAX_TOKEN_TRIES:
+            form.error.content = f"Too many wrong tokens; wait {LOCKOUT_S:.0f} s."
+            self.manager.notice(f"experimenter login from client {cid} refused: locked out", "warning")
+            return
+        given = str(form.token.value)
+        if not secrets.compare_digest(given.encode(), self._token.encode()):
+            with self._lock:
+                self._tries[cid].append(time.monotonic())
+            set_value(form.token, "")
+            form.error.content = "Wrong token."
+            self.manager.notice(f"experimenter login from client {cid} refused: wrong token", "warning")
+            return
+        with self._lock:
+            if self._forms.pop(cid, None) is None:
+                return
+            self._authed.add(cid)
+        form.remove()
+        view = DashboardView(self, client)
+        view.build()
+        with self._lock:
+            self.views[cid] = view
+        self.manager.notice(f"experimenter client {cid} logged in")
+
+    def update(self, now: float) -> None:
+        with self._lock:
+            views = list(self.views.values())
+        for v in views:
+            try:
+                v.update(now)
+            except Exception as exc:  # noqa: BLE001 - one broken dashboard never stops the others
+                v.closed = True
+                self.manager.notice(f"dashboard view stopped: {type(exc).__name__}: {exc}", "error")

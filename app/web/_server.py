@@ -1,0 +1,219 @@
+"""``serve()``: the participant and experimenter viser servers in one process, and their scene workers.
+
+Each server has exactly one scene worker thread: at ``scene_rate_hz`` it refreshes every view of that
+server (scene poses, HUD, dashboard tables) inside ``server.atomic()``, each client's messages in
+``client.atomic()`` and flushed at once. Session loops run in their own threads (``_session``); the
+worker only reads what they published.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import secrets
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from app.sim.scene import SceneConfig
+from app.sim.world import World
+from app.web._activity import RoundFactory, default_round_factory
+from app.web._experimenter import ExperimenterApp
+from app.web._participant import EyeCamera, ParticipantApp
+from app.web._scene import GeomTable
+from app.web._session import SessionConfig, SessionManager
+from study.config import DEFAULT_STUDY, StudyConfig
+from study.store import DEFAULT_ROOT, StudyStore
+
+__all__ = ["SceneWorker", "WebApp", "serve"]
+
+
+class SceneWorker:
+    """One thread per server: calls ``update(now)`` at ``rate_hz`` inside ``server.atomic()``.
+
+    ``frame_s`` keeps the duration (s) of the latest frames, for the benchmark and the dashboard.
+    """
+
+    def __init__(
+        self, server: viser.ViserServer, update: Callable[[float], None], rate_hz: float, name: str
+    ) -> None:
+        if not 1.0 <= rate_hz <= 240.0:
+            raise ValueError(f"scene_rate_hz: {rate_hz} Hz is outside 1..240")
+        self.server = server
+        self.period_s = 1.0 / rate_hz
+        self._update = update
+        self._stop = threading.Event()
+        self.frames = 0
+        self.frame_s = np.zeros(1024)
+        self.errors: list[str] = []
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+    def _run(self) -> None:
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            t0 = time.perf_counter()
+            try:
+                with self.server.atomic():
+                    self._update(t0)
+                self.server.flush()
+            except Exception as exc:  # noqa: BLE001 - the worker must outlive any one bad frame
+                if len(self.errors) < 100:
+                    self.errors.append(f"{type(exc).__name__}: {exc}")
+            self.frame_s[self.frames % len(self.frame_s)] = time.perf_counter() - t0
+            self.frames += 1
+            next_t += self.period_s
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.perf_counter()  # never try to catch up on missed frames
+
+
+@dataclass
+class WebApp:
+    """A running pair of servers (what ``serve(..., block=False)`` returns)."""
+
+    participant_server: viser.ViserServer
+    experimenter_server: viser.ViserServer
+    manager: SessionManager
+    participants: ParticipantApp
+    experimenter: ExperimenterApp
+    token: str
+    participant_url: str
+    experimenter_url: str
+    workers: list[SceneWorker] = field(default_factory=list)
+
+    @property
+    def participant_port(self) -> int:
+        return self.participant_server.get_port()
+
+    @property
+    def experimenter_port(self) -> int:
+        return self.experimenter_server.get_port()
+
+    def stop(self) -> None:
+        """End every session (their outcomes are stored), stop the workers and both servers."""
+        for w in self.workers:
+            w.stop()
+        self.manager.stop_all()
+        self.participant_server.stop()
+        self.experimenter_server.stop()
+
+
+def _check_host(host: str) -> None:
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = host == "localhost"
+    if not loopback:
+        print(
+            f"warning: serving on {host}: the participant and experimenter pages are reachable from other "
+            "machines; the study design assumes 127.0.0.1 (use an SSH tunnel instead)",
+            file=sys.stderr,
+        )
+
+
+def serve(
+    study: StudyConfig | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    experimenter_port: int = 8081,
+    *,
+    data_root: str | Path = DEFAULT_ROOT,
+    make_round: RoundFactory | None = None,
+    practice_s: float | None = None,
+    max_sessions: int = 4,
+    control_dt_s: float = 0.004,
+    scene_rate_hz: float = 60.0,
+    token: str | None = None,
+    track_dir: str | Path | None = "data",
+    pause_when_detached: bool = True,
+    scene: SceneConfig | None = None,
+    gil_switch_interval_s: float | None = 5e-4,
+    block: bool = True,
+    verbose: bool = True,
+) -> WebApp:
+    """Serve a study: participants on ``host:port``, the experimenter dashboard on ``host:experimenter_port``.
+
+    study: the study (None: the built-in DEFAULT_STUDY). data_root: where the StudyStore keeps
+    participants (``<data_root>/<study.name>/``). make_round: the round factory (default:
+    ``app.handover.runner.make_round``, imported when a round starts). practice_s: practice duration
+    (s), default ``study.practice_s``. max_sessions: sessions running at once; more participants are
+    refused politely. control_dt_s: the sessions' control period (s). scene_rate_hz: scene updates
+    per second per client. token: the experimenter's token (default a fresh
+    ``secrets.token_urlsafe(16)``). track_dir: the folder participants may pick recorded tracks from
+    (None: any path). gil_switch_interval_s: ``sys.setswitchinterval`` for this process (the session
+    loops wake on time only when the scene worker and viser's threads yield the GIL often enough;
+    None leaves it). block: serve until Ctrl-C (then stop and return), else return at once.
+    Ports: 0 picks free ones; viser moves to the next port when one is busy, so the URLs printed and
+    returned carry the ports actually bound.
+    """
+    study = study or DEFAULT_STUDY
+    _check_host(host)
+    if gil_switch_interval_s is not None:
+        sys.setswitchinterval(gil_switch_interval_s)
+    scene_cfg = scene or SceneConfig()
+    cfg = SessionConfig(
+        control_dt_s=control_dt_s,
+        practice_s=study.practice_s if practice_s is None else float(practice_s),
+        pause_when_detached=pause_when_detached,
+        scene=scene_cfg,
+    )
+    model = World(scene_cfg).m
+    table = GeomTable.from_model(model)
+    eye = EyeCamera.from_model(model)
+    store = StudyStore(data_root, study)
+    manager = SessionManager(store, table, make_round or default_round_factory(), cfg, max_sessions)
+    token = token or secrets.token_urlsafe(16)
+
+    p_server = viser.ViserServer(host=host, port=port, label="Handover study", verbose=False)
+    e_server = viser.ViserServer(host=host, port=experimenter_port, label="Experimenter", verbose=False)
+    for srv in (p_server, e_server):
+        srv.gui.configure_theme(
+            control_width="large", show_logo=False, show_share_button=False, brand_color=(34, 110, 190)
+        )
+    p_port, e_port = p_server.get_port(), e_server.get_port()
+    p_url, e_url = f"http://{host}:{p_port}", f"http://{host}:{e_port}"
+    participants = ParticipantApp(p_server, manager, table, eye, Path(track_dir) if track_dir else None)
+    experimenter = ExperimenterApp(e_server, manager, table, token, p_url)
+    app = WebApp(p_server, e_server, manager, participants, experimenter, token, p_url, e_url)
+    app.workers = [
+        SceneWorker(p_server, participants.update, scene_rate_hz, "scene-participant"),
+        SceneWorker(e_server, experimenter.update, scene_rate_hz, "scene-experimenter"),
+    ]
+    for w in app.workers:
+        w.start()
+    if verbose:
+        moved = []
+        if port not in (0, p_port):
+            moved.append(f"participant port {port} was busy, using {p_port}")
+        if experimenter_port not in (0, e_port):
+            moved.append(f"experimenter port {experimenter_port} was busy, using {e_port}")
+        print(f"zerog-handover: study {study.name!r}, {study.n_rounds} rounds, data in {store.study_dir}")
+        print(f"  participants:  {p_url}")
+        print(f"  experimenter:  {e_url}")
+        print(f"  experimenter token: {token}")
+        for line in moved:
+            print(f"  note: {line}")
+        sys.stdout.flush()
+    if block:
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            app.stop()
+    return app

@@ -1,0 +1,339 @@
+"""For tests and benchmarks only: a viser websocket protocol client, and a placeholder round.
+
+``ProtocolClient`` speaks viser 1.1.1's wire protocol without a browser: subprotocol
+``viser-v<version>``; server frames are two little-endian uint64 sizes (msgpack, compressed), the
+zstd-compressed msgpack ``{"messages": [...], "binaryBufferLengths": [...]}``, then the binary
+buffers (numpy arrays) 8-byte aligned; client messages are ``msgspec.msgpack.encode`` of a viser
+message's ``as_serializable_dict()``. It answers localStorage reads from its own ``storage`` dict
+(a browser's localStorage that survives "reloads": pass the same dict to the next client), keeps
+the GUI elements and scene nodes it was sent, and every raw payload for leak checks.
+
+``PlaceholderRound`` is NOT the study's round: it stands in for ``app.handover.runner.make_round``
+in tests until that exists. It runs the free-hand scene for ``duration_s`` and reports success.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import viser
+import viser._messages as vm
+import zstandard
+from websockets.sync.client import connect
+from websockets.typing import Subprotocol
+
+from app.hand.frame import HandFrame
+from app.hand.source import HandSource
+from app.sim.world import World
+from app.web._activity import Activity, PracticeActivity, RoundFactory
+
+__all__ = ["PlaceholderRound", "ProtocolClient", "placeholder_round_factory", "wait_until"]
+
+
+def wait_until(predicate: Callable[[], Any], timeout_s: float, poll_s: float = 0.01) -> bool:
+    """Poll ``predicate()`` until it is truthy or ``timeout_s`` (s) passes; returns its last truth."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return bool(predicate())
+
+
+def decode_frame(frame: bytes) -> tuple[dict[str, Any], bytes, list[bytes]]:
+    """One server frame -> (decoded msgpack with binary placeholders resolved, msgpack bytes, buffers)."""
+    n_raw = int.from_bytes(frame[0:8], "little")
+    n_comp = int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + n_comp], max_output_size=n_raw)
+    payload = msgspec.msgpack.decode(inner)
+    buffers: list[bytes] = []
+    offset = 16 + n_comp
+    for length in payload.get("binaryBufferLengths", ()):
+        offset += (8 - offset % 8) % 8
+        buffers.append(frame[offset : offset + length])
+        offset += length
+
+    def resolve(obj: Any) -> Any:
+        if isinstance(obj, dict):
+            if "__binary_index" in obj and "dtype" in obj:
+                return np.frombuffer(buffers[obj["__binary_index"]], dtype=np.dtype(obj["dtype"]))
+            return {k: resolve(v) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [resolve(v) for v in obj]
+        return obj
+
+    return resolve(payload), inner, buffers
+
+
+def _markdown(el: dict[str, Any]) -> str:
+    props = el["props"]
+    return str(props.get("_markdown", props.get("content", "")))
+
+
+class ProtocolClient:
+    """A headless viser client (module docstring). ``url``: ``http://host:port`` or ``ws://host:port``."""
+
+    def __init__(self, url: str, storage: dict[str, str] | None = None, name: str = "client") -> None:
+        ws_url = url.replace("http://", "ws://")
+        self.name = name
+        self.storage = storage if storage is not None else {}
+        self._ws = connect(
+            ws_url,
+            subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
+            max_size=None,
+            open_timeout=10,
+        )
+        self._cond = threading.Condition()
+        self.messages: list[dict[str, Any]] = []
+        self.raw: list[bytes] = []  # msgpack payloads and binary buffers of every frame
+        self.gui: dict[str, dict[str, Any]] = {}
+        self.scene: dict[str, dict[str, Any]] = {}
+        self.modals: dict[str, str] = {}
+        self.notifications: list[dict[str, Any]] = []
+        #: (receive time (perf_counter s), node name, updates) of every SceneNodeUpdateMessage
+        self.scene_updates: list[tuple[float, str, dict[str, Any]]] = []
+        self.frames = 0
+        self.closed = False
+        self._listeners: list[Callable[[float, dict[str, Any]], None]] = []
+        self._reader = threading.Thread(target=self._read, name=f"{name}-reader", daemon=True)
+        self._reader.start()
+        self.send(
+            vm.ViewerCameraMessage(
+                wxyz=(1.0, 0.0, 0.0, 0.0),
+                position=(3.0, 3.0, 3.0),
+                fov=1.2,
+                near=0.01,
+                far=100.0,
+                image_height=720,
+                image_width=1280,
+                look_at=(0.0, 0.0, 0.0),
+                up_direction=(0.0, 0.0, 1.0),
+            )
+        )
+
+    # ---- sending ----------------------------------------------------------------------------------------
+    def send(self, msg: Any) -> None:
+        self._ws.send(msgspec.msgpack.encode(msg.as_serializable_dict()))
+
+    def send_raw(self, data: bytes | str) -> None:
+        """Send anything (malformed-input tests)."""
+        self._ws.send(data)
+
+    def set_gui(self, uuid: str, value: Any) -> None:
+        self.send(vm.GuiUpdateMessage(uuid=uuid, updates={"value": value}))
+
+    def click(self, uuid: str) -> None:
+        self.send(vm.GuiUpdateMessage(uuid=uuid, updates={"value": True}))
+
+    def move_transform(self, name: str, position: Any, wxyz: Any) -> None:
+        """What the browser sends while the participant drags a transform control."""
+        owner = str(self.scene.get(name, {}).get("owner", ""))
+        self.send(
+            vm.TransformControlsUpdateMessage(
+                name=name,
+                wxyz=tuple(float(v) for v in wxyz),  # type: ignore[arg-type]
+                position=tuple(float(v) for v in position),  # type: ignore[arg-type]
+                owner=owner,
+            )
+        )
+
+    def close(self) -> None:
+        self.closed = True
+        try:
+            self._ws.close()
+        finally:
+            self._reader.join(2.0)
+
+    # ---- receiving ---------------------------------------------------------------------------------------
+    def on_message(self, cb: Callable[[float, dict[str, Any]], None]) -> None:
+        """Call ``cb(receive_time_s, message)`` from the reader thread for every later message."""
+        self._listeners.append(cb)
+
+    def _read(self) -> None:
+        while True:
+            try:
+                frame = self._ws.recv()
+            except Exception:  # noqa: BLE001 - closed either way
+                with self._cond:
+                    self.closed = True
+                    self._cond.notify_all()
+                return
+            t = time.perf_counter()
+            if not isinstance(frame, bytes):
+                continue
+            payload, inner, buffers = decode_frame(frame)
+            replies = []
+            with self._cond:
+                self.frames += 1
+                self.raw.append(inner)
+                self.raw.extend(buffers)
+                for m in payload.get("messages", ()):
+                    self.messages.append(m)
+                    reply = self._apply(t, m)
+                    if reply is not None:
+                        replies.append(reply)
+                self._cond.notify_all()
+            for m in payload.get("messages", ()):
+                for cb in self._listeners:
+                    cb(t, m)
+            for reply in replies:
+                with contextlib.suppress(Exception):  # closed meanwhile
+                    self.send(reply)
+
+    def _apply(self, t: float, m: dict[str, Any]) -> Any:
+        typ = m.get("type", "")
+        if typ == "LocalStorageGetItemRequestMessage":
+            return vm.LocalStorageGetItemResponseMessage(
+                value=self.storage.get(m["key"]), error=None, request_uuid=m["request_uuid"]
+            )
+        if typ == "LocalStorageSetItemMessage":
+            self.storage[m["key"]] = m["value"]
+        elif typ == "LocalStorageRemoveItemMessage":
+            self.storage.pop(m["key"], None)
+        elif typ == "GuiModalMessage":
+            self.modals[m["uuid"]] = m["title"]
+        elif typ == "GuiCloseModalMessage":
+            self.modals.pop(m["uuid"], None)
+        elif typ == "GuiRemoveMessage":
+            self.gui.pop(m["uuid"], None)
+        elif typ == "GuiUpdateMessage":
+            el = self.gui.get(m["uuid"])
+            if el is not None:
+                for k, v in m["updates"].items():
+                    if k == "value":
+                        el["value"] = v
+                    else:
+                        el["props"][k] = v
+        elif typ == "NotificationShowMessage":
+            self.notifications.append(m["props"])
+        elif typ == "SceneNodeUpdateMessage":
+            node = self.scene.get(m["name"])
+            if node is not None:
+                node["props"].update(m["updates"])
+            self.scene_updates.append((t, m["name"], m["updates"]))
+        elif typ == "RemoveSceneNodeMessage":
+            self.scene.pop(m["name"], None)
+        elif typ.startswith("Gui") and "uuid" in m and isinstance(m.get("props"), dict):
+            self.gui[m["uuid"]] = {"type": typ, "props": dict(m["props"]), "value": m.get("value")}
+        elif "name" in m and isinstance(m.get("props"), dict):
+            self.scene[m["name"]] = {"type": typ, "props": dict(m["props"]), "owner": m.get("owner", "")}
+        return None
+
+    # ---- queries ------------------------------------------------------------------------------------
+    def wait(self, predicate: Callable[[], Any], timeout_s: float = 10.0) -> bool:
+        """Wait until ``predicate()`` (evaluated under the client's lock) is truthy."""
+        end = time.monotonic() + timeout_s
+        with self._cond:
+            while not predicate():
+                left = end - time.monotonic()
+                if left <= 0 or self.closed:
+                    return bool(predicate())
+                self._cond.wait(min(left, 0.05))
+            return True
+
+    def find_gui(
+        self, label: str | None = None, type_: str | None = None, contains: str | None = None
+    ) -> str | None:
+        """The uuid of the newest GUI element matching label / message type / markdown content."""
+        with self._cond:
+            for uuid, el in reversed(list(self.gui.items())):
+                props = el["props"]
+                if label is not None and props.get("label") != label:
+                    continue
+                if type_ is not None and el["type"] != type_:
+                    continue
+                if contains is not None and contains not in _markdown(el):
+                    continue
+                return uuid
+        return None
+
+    def texts(self) -> str:
+        """All markdown content currently shown, joined (for assertions on what the user reads)."""
+        with self._cond:
+            return "\n".join(_markdown(el) for el in self.gui.values() if el["type"] == "GuiMarkdownMessage")
+
+    def raw_contains(self, needle: str) -> bool:
+        """Whether any received payload contains ``needle`` (case-insensitive, UTF-8)."""
+        n = needle.lower().encode()
+        with self._cond:
+            return any(n in chunk.lower() for chunk in self.raw)
+
+
+class PlaceholderRound:
+    """FOR TESTS ONLY (module docstring): the free-hand scene for ``duration_s`` of simulated time.
+
+    ``instruction`` may be overridden to check that views sanitize what a runner says.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        task: str,
+        behavior: str,
+        hand_source: HandSource | None,
+        recorder_path: Path,
+        seed: int,
+        duration_s: float = 1.0,
+        control_dt_s: float = 0.004,
+        instruction: str | None = None,
+    ) -> None:
+        self.world = world
+        self.control_dt_s = control_dt_s
+        self.task, self.behavior, self.seed = task, behavior, seed
+        self.recorder_path = recorder_path
+        self._inner = PracticeActivity(
+            world, duration_s, control_dt_s, phase="transfer", instruction=instruction or "Take the bar."
+        )
+        self._aborted: str | None = None
+        self.ticks = 0
+
+    def tick(self, hand: HandFrame | None) -> None:
+        self._inner.tick(hand)
+        self.ticks += 1
+
+    @property
+    def finished(self) -> bool:
+        return self._inner.finished
+
+    def status(self) -> dict[str, Any]:
+        st = self._inner.status()
+        frac = self._inner.t_s / max(self._inner.practice_s, 1e-9)
+        st["phase"] = "approach" if frac < 0.3 else ("transfer" if frac < 0.7 else "retraction")
+        st["state"] = "placeholder"
+        return st
+
+    def abort(self, reason: str) -> None:
+        self._aborted = reason
+        self._inner.abort(reason)
+
+    def result(self) -> dict[str, Any] | None:
+        if not self.finished:
+            return None
+        return {
+            "success": self._aborted is None,
+            "reason": self._aborted,
+            "failed_attempts": 0,
+            "duration_s": self._inner.t_s,
+            "placeholder": True,
+        }
+
+
+def placeholder_round_factory(duration_s: float = 1.0, instruction: str | None = None) -> RoundFactory:
+    """FOR TESTS ONLY: a RoundFactory of PlaceholderRounds of ``duration_s`` simulated seconds."""
+
+    def make_round(
+        world: World, task: str, behavior: str, hand_source: HandSource | None, recorder_path: Path, seed: int
+    ) -> Activity:
+        text = None if instruction is None else instruction.format(task=task, behavior=behavior)
+        return PlaceholderRound(
+            world, task, behavior, hand_source, recorder_path, seed, duration_s, instruction=text
+        )
+
+    return make_round
