@@ -16,7 +16,7 @@ from app.hand.landmarks import read_landmark_recording
 from app.hand.leap import read_leap_recording, unpack_playback
 from app.hand.lzdecode import decompress_from_base64
 from app.hand.observation import DeviceSample
-from app.hand.pipeline import HandPipeline, pipeline_for
+from app.hand.pipeline import pipeline_for
 from app.hand.retarget import retarget
 from bench.common import Row, best_of, table
 
@@ -36,7 +36,7 @@ def _big_lz() -> str:
     return str(lzstring.LZString().compressToBase64(json.dumps(obj)))
 
 
-def _per_frame_us(samples: list[DeviceSample], make: type[HandPipeline] | None, kind: str) -> float:
+def _per_frame_us(samples: list[DeviceSample], kind: str) -> float:
     cfg = HandConfig()
 
     def go() -> None:
@@ -111,7 +111,7 @@ def run() -> list[Row]:
         "mediapipe (video)": (read_landmark_recording(VIDEO).samples, "camera"),
     }
     for what, (samples, kind) in sets.items():
-        us = _per_frame_us(samples, None, kind)
+        us = _per_frame_us(samples, kind)
         rows.append(
             Row("hand", f"pipeline per frame, {what}", us, "us", BUDGET_US / us, "1 ms budget", "<< 1 ms")
         )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -33,7 +34,9 @@ def load() -> dict[str, Any]:
     return json.loads(VIDEO.read_text())
 
 
+@functools.cache
 def frames_of(path: Path, config: HandConfig | None = None) -> list[HandFrame]:
+    """The frames of a file (cached: the recordings are read-only, the frames are not modified)."""
     with open_source(path, config) as src:
         return list(src)
 
@@ -51,6 +54,7 @@ def test_video_loads_as_documented() -> None:
     assert info["duration_s"] == pytest.approx(399 / 30, abs=1e-6)
     assert info["tracked_fraction"] == 1.0
     assert info["sides"] == ["right"]  # labelled "Left" by the selfie convention: a right hand
+    assert info["device_sides"] == {"right": 400}
 
 
 def test_palm_frame_right_handed_and_stable() -> None:

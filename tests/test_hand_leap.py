@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -31,7 +32,9 @@ GRIP = DATA / "leap" / "grip.ldj"
 J = {name: i for i, name in enumerate(ICUB_JOINTS)}
 
 
+@functools.cache
 def frames_of(path: Path, config: HandConfig | None = None) -> list[HandFrame]:
+    """The frames of a file (cached: the recordings are read-only, the frames are not modified)."""
     with open_source(path, config) as src:
         return list(src)
 
@@ -77,6 +80,7 @@ def test_pinch_loads_as_documented() -> None:
     assert info["tracked_fraction"] == 1.0
     assert info["sides"] == ["right"]
     assert info["hands_per_frame"] == {"1": 133}
+    assert info["device_sides"] == {"right": 133}
     assert info["meta"]["formatVersion"] == 2
     rec = read_leap_recording(PINCH)
     assert all(s.hands[0].side == "right" and s.hands[0].keypoints is not None for s in rec.samples)

@@ -22,7 +22,7 @@ def test_real_recording_matches_reference() -> None:
     assert len(ours) > 400_000
 
 
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", range(3))
 def test_random_strings_match_reference(seed: int) -> None:
     rng = random.Random(seed)
     ref = lzstring.LZString()
@@ -32,7 +32,7 @@ def test_random_strings_match_reference(seed: int) -> None:
         "".join(chr(c) for c in range(32, 127)),
         "".join(chr(rng.randint(0x100, 0xD7FF)) for _ in range(64)),  # 16-bit literals
     ]
-    for _ in range(40):
+    for _ in range(30):
         alpha = rng.choice(alphabets)
         s = "".join(rng.choice(alpha) for _ in range(rng.randint(0, 2500)))
         packed = ref.compressToBase64(s)

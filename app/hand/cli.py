@@ -33,7 +33,10 @@ __all__ = [
 REPO = Path(__file__).resolve().parents[2]
 WEBCAM_PYTHON = REPO / ".venv-webcam" / "bin" / "python"
 WEBCAM_HELPER = REPO / "tools" / "webcam" / "webcam_landmarks.py"
-WEBCAM_SETUP = "python3 -m venv .venv-webcam && .venv-webcam/bin/pip install -r tools/webcam/requirements.txt"
+WEBCAM_SETUP = (
+    "python3 -m venv .venv-webcam && .venv-webcam/bin/pip install --no-deps mediapipe==0.10.21"
+    " && .venv-webcam/bin/pip install -r tools/webcam/requirements.txt"
+)
 
 
 def load_hand_config(path: str | Path | None) -> HandConfig:
@@ -66,6 +69,9 @@ def _format_info(info: dict[str, Any]) -> str:
     if "hands_per_frame" in info:
         hist = ", ".join(f"{k} hand(s): {v}" for k, v in info["hands_per_frame"].items())
         lines.append(f"device frames    {info['device_frames']} ({hist})")
+        lines.append(
+            f"device sides     {', '.join(f'{k}: {v}' for k, v in info['device_sides'].items()) or '-'}"
+        )
         lines.append(f"dropped hands    {info['dropped_hands']} (invalid: NaN, out of range, ...)")
     meta = info.get("meta") or {}
     if meta:

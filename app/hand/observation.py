@@ -26,7 +26,9 @@ __all__ = [
     "WRIST",
     "DeviceSample",
     "HandObservation",
+    "finite_vec",
     "other_side",
+    "unit_vec",
 ]
 
 N_KEYPOINTS = 21

@@ -61,7 +61,11 @@ class HandSource(ABC):
         """HandFrames in time order."""
 
     def info(self) -> dict[str, Any]:
-        """Device-level facts for ``track_info`` (hands per device frame, file metadata, ...)."""
+        """Device-level facts for ``track_info`` (hands per device frame, file metadata, ...).
+
+        ``device_sides`` counts hands by the side the device reported (before any mirroring; for
+        MediaPipe after the label convention), "unknown" where it does not say.
+        """
         return {}
 
 
@@ -91,10 +95,12 @@ class ReplaySource(HandSource):
 
     def info(self) -> dict[str, Any]:
         counts = collections.Counter(s.n_hands for s in self.samples)
+        sides = collections.Counter(h.side or "unknown" for s in self.samples for h in s.hands)
         dropped = sum(len(s.dropped) for s in self.samples)
         return {
             "device_frames": len(self.samples),
             "hands_per_frame": {str(k): counts[k] for k in sorted(counts)},
+            "device_sides": dict(sorted(sides.items())),
             "dropped_hands": dropped,
             "meta": self.meta,
         }

@@ -4,7 +4,8 @@ Runs in its own virtual environment (mediapipe 0.10.21 pins numpy < 2; the appli
 so it imports nothing from ``app/``: only the standard library, OpenCV and MediaPipe, and those only
 when it runs. Set up once (see tools/webcam/README.md):
 
-    python3 -m venv .venv-webcam && .venv-webcam/bin/pip install -r tools/webcam/requirements.txt
+    python3 -m venv .venv-webcam && .venv-webcam/bin/pip install --no-deps mediapipe==0.10.21 \
+      && .venv-webcam/bin/pip install -r tools/webcam/requirements.txt
 
 Then, with the server listening (``tcp://127.0.0.1:8765`` as the hand source):
 
