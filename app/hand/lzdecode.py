@@ -76,38 +76,48 @@ def decompress_from_base64(text: str) -> str:
     w = c
     out = [c]
     num_bits = 3
+    mask = 7
+    limit = nbits - num_bits  # the last bit position a code of num_bits may start at
     enlarge_in = 4
-    # The hot loop: local names only, one word lookup per code.
+    size = 4
+    add = dictionary.append
+    emit = out.append
+    # The hot loop: local names only, one word lookup per code; widths change only in the rare branch.
     while True:
-        if num_bits > 24:
-            raise LZStringError("dictionary too large (code width over 24 bits)")
-        if pos + num_bits > nbits:
+        if pos > limit:
             raise LZStringError(f"stream truncated at bit {pos} of {nbits} (no end marker)")
-        code = (words[pos >> 3] >> (pos & 7)) & ((1 << num_bits) - 1)
+        code = (words[pos >> 3] >> (pos & 7)) & mask
         pos += num_bits
         if code < 3:
             if code == 2:
                 break
-            dictionary.append(chr(read(8 if code == 0 else 16)))
-            code = len(dictionary) - 1
+            add(chr(read(8 if code == 0 else 16)))
+            code = size
+            size += 1
             enlarge_in -= 1
             if enlarge_in == 0:
                 enlarge_in = 1 << num_bits
                 num_bits += 1
-        size = len(dictionary)
+                mask = (1 << num_bits) - 1
+                limit = nbits - num_bits
         if code < size:
             entry = dictionary[code]
         elif code == size:
             entry = w + w[0]
         else:
             raise LZStringError(f"invalid code {code} at bit {pos - num_bits} (dictionary has {size})")
-        out.append(entry)
-        dictionary.append(w + entry[0])
+        emit(entry)
+        add(w + entry[0])
+        size += 1
         enlarge_in -= 1
         w = entry
         if enlarge_in == 0:
             enlarge_in = 1 << num_bits
             num_bits += 1
+            if num_bits > 24:
+                raise LZStringError("dictionary too large (code width over 24 bits)")
+            mask = (1 << num_bits) - 1
+            limit = nbits - num_bits
     result = "".join(out)
     # JS strings are UTF-16: literals above the BMP arrive as surrogate pairs; join them.
     try:
