@@ -112,7 +112,8 @@ class Observation:
     """What the robot knows at one control step (SI units).
 
     arrived: the approach/retraction controller reached its current target (and is slow);
-    gripper_speed_mps: speed of the grasp site; aperture_m: clear opening between the pads;
+    gripper_speed_mps: speed of the grasp site; gripper_push_mps: its speed backwards along the
+    gripper's own x axis (positive when something pushes into the gripper); aperture_m: clear opening between the pads;
     gripper_settled: the fingers stopped moving; bar_in_gripper: the bar's axis is within the
     placement radius of the grasp site; robot_holding / hand_holding: who holds the bar;
     hand_tracked: the participant's hand is tracked; bar_speed_mps: the bar's speed.
@@ -121,6 +122,7 @@ class Observation:
     t_s: float
     arrived: bool
     gripper_speed_mps: float
+    gripper_push_mps: float
     aperture_m: float
     gripper_settled: bool
     bar_in_gripper: bool
@@ -369,6 +371,6 @@ class HandoverFSM:
         cue = self.cfg.placement_cue
         if cue in ("proximity", "either") and o.bar_in_gripper:
             return "object in the gripper"
-        if cue in ("velocity", "either") and o.gripper_speed_mps > self.cfg.alpha_mps:
-            return f"gripper pushed at {o.gripper_speed_mps:.3f} m/s > alpha"
+        if cue in ("velocity", "either") and o.gripper_push_mps > self.cfg.alpha_mps:
+            return f"gripper pushed back at {o.gripper_push_mps:.3f} m/s > alpha"
         return ""

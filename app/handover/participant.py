@@ -45,7 +45,7 @@ class ParticipantParams:
     grasp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     close_s: float = 0.4
     rest: tuple[float, float, float] = (0.38, 0.12, 0.05)
-    outside_offset_y: float = 0.052  # first placement beside the gripper (place_outside_first)
+    outside_offset_y: float = 0.06  # first placement beside the gripper (place_outside_first)
 
     @staticmethod
     def sample(rng: np.random.Generator, variant: Variant = "normal") -> ParticipantParams:
@@ -157,7 +157,7 @@ class VirtualParticipant:
             if self._gives_first and self.stage in (
                 "wait_signal",
                 "offer",
-                "retry",
+                "realign",
                 "wait_robot",
                 "let_go_bar",
                 "back_off",
@@ -234,11 +234,12 @@ class VirtualParticipant:
             if t - self._t_stage >= p.reaction_s and self._t_stage > 0:
                 off = np.zeros(3)
                 if p.variant == "place_outside_first" and self._attempt == 0:
-                    off[1] = p.outside_offset_y
+                    # beside the gripper: the person, not seeing the miss, keeps pushing 4 cm on
+                    off[:] = (-0.04, p.outside_offset_y, 0.0)
                 self._attempt += 1
-                # come in from the participant's side, then push the bar into the gripper
+                # come in from the participant's side, bringing the bar into the gripper
                 b = target_c + off + np.array([0, 0, HAND_GRIP_ON_BAR])
-                self._move_to(palm_for_bar_point(b) + np.array([0.0, 0.0, 0.0]), t, p.reach_speed)
+                self._move_to(palm_for_bar_point(b), t, p.reach_speed)
                 self._go("offer", t)
             elif self._t_stage == 0:
                 self._t_stage = t
@@ -252,9 +253,13 @@ class VirtualParticipant:
                 self._grab_target = 0.0
                 self._go("let_go_bar", t)
         elif self.stage == "back_off":
+            # straight back first, then sideways in front of the opening: never sweep across a finger
+            b = target_c + np.array([0.0, 0.0, HAND_GRIP_ON_BAR])
+            self._move_to(palm_for_bar_point(b) + np.array([0.12, 0.0, 0.0]), t, p.reach_speed)
+            self._go("realign", t)
+        elif self.stage == "realign":
             self._go("wait_signal", t)
             self._t_stage = t
-            self._attempt_ready = False
         elif self.stage == "let_go_bar" and self.grab < 0.05:
             self._move_to(np.array(p.rest), t, p.reach_speed)
             self._gives_first = False  # collab: now wait to take it back

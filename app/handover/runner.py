@@ -285,7 +285,7 @@ class RoundRunner:
     def _observe(self) -> Observation:
         w = self.world
         v_site = w.site_velocity()
-        p_site, _ = w.site_pose()
+        p_site, R_site = w.site_pose()
         bp, bq = w.bar_pose()
         axis = mat_from_quat(bq)[:, 2]
         rel = p_site - bp
@@ -297,6 +297,7 @@ class RoundRunner:
             t_s=w.t,
             arrived=self._arrived,
             gripper_speed_mps=float(np.linalg.norm(v_site[0:3])),
+            gripper_push_mps=-float(v_site[0:3] @ R_site[:, 0]),
             # the aperture costs a distance query: measured only where the FSM checks it
             aperture_m=w.gripper_aperture() if self.fsm.state is State.CHECK_GRASP else math.nan,
             gripper_settled=finger_speed < 0.05,
