@@ -153,6 +153,100 @@ def _track(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_participant(args: argparse.Namespace) -> int:
+    from app.study_runner import (
+        Progress,
+        RoundReport,
+        open_or_create,
+        open_store,
+        response_model,
+        round_config,
+        run_participant,
+        study_config_for,
+    )
+
+    if args.pace < 0:
+        raise CliError(f"--pace: expected a number >= 0 (wall s per sim s), got {args.pace}")
+    if args.rounds is not None and args.rounds < 0:
+        raise CliError(f"--rounds: expected a number >= 0, got {args.rounds}")
+    cfg = round_config(args.config)
+    study_dir = Path(args.study_dir)
+    study = study_config_for(study_dir, args.study)
+    p, created = open_or_create(open_store(study_dir, study), args.participant)
+    with p:
+        for w in p.warnings:
+            print(f"handover run-participant: warning: {w}", file=sys.stderr)
+        k = p.next_round()
+        total = len(p.schedule)
+        state = "created" if created else "opened"
+        where = "every round is answered" if k is None else f"next round {k}"
+        print(
+            f"participant {p.id} {state} (index {p.index}, seed {p.seed}): {total} rounds, {where}",
+            flush=True,
+        )
+
+        def on_progress(pr: Progress) -> None:
+            print(
+                f"progress round={pr.round_index} attempt={pr.attempt} "
+                f"t={pr.t_s:.3f} flushed={pr.flushed_s:.3f}",
+                flush=True,
+            )
+
+        def on_round(r: RoundReport) -> None:
+            o = r.outcome
+            answers = " ".join(f"{s}={v}" for s, v in r.answers.items())
+            print(
+                f"round {r.round_index} attempt {r.attempt}: {r.task}/{r.behaviour} -> "
+                f"{'success' if o['success'] else 'failure'} ({o['reason']}), {o['duration_s']:.2f} s sim, "
+                f"{r.wall_s:.2f} s wall; answers {answers}; {r.mcap_path.name}",
+                flush=True,
+            )
+
+        run_participant(
+            p,
+            max_rounds=args.rounds,
+            model=response_model(p.questionnaire, args.effect),
+            cfg=cfg,
+            pace=args.pace,
+            on_progress=on_progress if args.progress_every > 0 else None,
+            progress_every_s=args.progress_every,
+            on_round=on_round,
+        )
+        k = p.next_round()
+        print(
+            f"participant {p.id}: {len(p.answers())}/{total} rounds answered"
+            + ("" if k is None else f", next round {k}"),
+            flush=True,
+        )
+    return 0
+
+
+def _simulate_study(args: argparse.Namespace) -> int:
+    from app.study_runner import answered_rounds, round_config, simulate_study
+
+    if args.pace < 0:
+        raise CliError(f"--pace: expected a number >= 0 (wall s per sim s), got {args.pace}")
+    rep = simulate_study(
+        args.out,
+        args.participants,
+        jobs=args.jobs,
+        study_file=args.study,
+        effect=args.effect,
+        seed=args.seed,
+        pace=args.pace,
+        cfg=round_config(args.config),
+        progress=sys.stderr,
+    )
+    print(
+        f"{len(rep.participants)} participants: {rep.rounds_run} rounds run ({rep.successes} successful) "
+        f"in {rep.wall_s:.1f} s with {rep.jobs} job{'s' if rep.jobs > 1 else ''}"
+    )
+    print(
+        f"study folder: {rep.study_dir} ({answered_rounds(rep.study_dir)}/{rep.rounds_total} rounds answered)"
+    )
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     ns = argparse.Namespace(
         behavior="both",
@@ -225,6 +319,53 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("source")
     tc.add_argument("out")
     commands["track"] = _track
+
+    rp = sub.add_parser(
+        "run-participant",
+        help="run a participant's remaining rounds headless with a virtual participant (created if new)",
+    )
+    rp.add_argument("study_dir", help="the study folder (<root>/<study name>)")
+    rp.add_argument("participant", help="participant id ([A-Za-z0-9_-], e.g. P01)")
+    rp.add_argument(
+        "--study", help="study TOML (default: the folder's participants' study, else the paper's)"
+    )
+    rp.add_argument(
+        "--pace",
+        type=float,
+        default=0.0,
+        help="wall s per sim s: 0 = as fast as possible (default), 1 = real time",
+    )
+    rp.add_argument("--rounds", type=int, help="run at most N rounds now (default: all remaining)")
+    rp.add_argument(
+        "--effect", type=float, default=1.0, help="rigid minus compliant effect of the answers, scale points"
+    )
+    rp.add_argument("--config", help="round configuration TOML (HandoverConfig; default: built-in)")
+    rp.add_argument(
+        "--progress-every",
+        type=float,
+        default=1.0,
+        help="print the sim time reached and flushed every S s of sim time (0 = never; default 1)",
+    )
+    commands["run-participant"] = _run_participant
+
+    ss = sub.add_parser(
+        "simulate-study", help="the whole protocol headless with virtual participants, in parallel processes"
+    )
+    ss.add_argument("--participants", type=int, required=True, help="number of virtual participants (P01..)")
+    ss.add_argument("--out", required=True, help="the study folder to write (<root>/<study name>)")
+    ss.add_argument("--jobs", type=int, default=1, help="worker processes (default 1: in this process)")
+    ss.add_argument(
+        "--study", help="study TOML (default: the folder's participants' study, else the paper's)"
+    )
+    ss.add_argument(
+        "--effect", type=float, default=1.0, help="rigid minus compliant effect of the answers, scale points"
+    )
+    ss.add_argument("--seed", type=int, help="base seed of the study (replaces the study file's)")
+    ss.add_argument(
+        "--pace", type=float, default=0.0, help="wall s per sim s (default 0: as fast as possible)"
+    )
+    ss.add_argument("--config", help="round configuration TOML (HandoverConfig; default: built-in)")
+    commands["simulate-study"] = _simulate_study
 
     d = sub.add_parser("demo", help="run the main job on its built-in defaults")
     d.add_argument("--out", default="out/demo")

@@ -113,7 +113,8 @@ class Observation:
 
     arrived: the approach/retraction controller reached its current target (and is slow);
     gripper_speed_mps: speed of the grasp site; gripper_push_mps: its speed backwards along the
-    gripper's own x axis (positive when something pushes into the gripper); aperture_m: clear opening between the pads;
+    gripper's own x axis (positive when something pushes into the gripper); aperture_m: clear
+    opening between the pads;
     gripper_settled: the fingers stopped moving; bar_in_gripper: the bar's axis is within the
     placement radius of the grasp site; robot_holding / hand_holding: who holds the bar;
     hand_tracked: the participant's hand is tracked; bar_speed_mps: the bar's speed.

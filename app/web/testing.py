@@ -337,3 +337,54 @@ def placeholder_round_factory(duration_s: float = 1.0, instruction: str | None =
         )
 
     return make_round
+
+
+# ---- app-level helpers -------------------------------------------------------------------------------
+
+
+def small_study(name: str = "webtest", practice_s: float = 0.5) -> Any:
+    """A 2-round study (one task, both behaviours, blocked) with a short practice (s)."""
+    from study.config import StudyConfig
+
+    return StudyConfig(
+        name=name,
+        tasks=("r2h",),
+        behaviours=("rigid", "compliant"),
+        scheme="blocked",
+        questionnaire="handover.toml",
+        seed=7,
+        repetitions=1,
+        practice_s=practice_s,
+    )
+
+
+def enter_code(client: ProtocolClient, code: str, timeout_s: float = 10.0) -> bool:
+    """Type ``code`` into the entry form and press Start; True once the first-person scene arrives."""
+    if not client.wait(
+        lambda: client.find_gui(label="Participant code") is not None
+        and client.find_gui(label="Start", type_="GuiButtonMessage") is not None,
+        timeout_s,
+    ):
+        return False
+    uuid = client.find_gui(label="Participant code")
+    assert uuid is not None
+    client.set_gui(uuid, code)
+    button = client.find_gui(label="Start", type_="GuiButtonMessage")
+    assert button is not None
+    # The text update and the click travel in order on one websocket, so the click sees the code.
+    client.click(button)
+    return client.wait(lambda: "/input/palm" in client.scene, timeout_s)
+
+
+def answer_questionnaire(client: ProtocolClient, values: dict[int, int], submit: bool = True) -> None:
+    """Choose ``values`` ({statement number 1..n: scale value}) in the open questionnaire, then submit."""
+    for i, v in values.items():
+        uuid = client.find_gui(label=f"Rating {i}")
+        assert uuid is not None, f"no rating control {i}"
+        options = client.gui[uuid]["props"]["options"]
+        choice = next(o for o in options if o.split(" ", 1)[0] == str(v))
+        client.set_gui(uuid, choice)
+    if submit:
+        button = client.find_gui(label="Submit")
+        assert button is not None
+        client.click(button)
