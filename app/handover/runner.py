@@ -94,6 +94,7 @@ class RoundRunner:
         recorder: RoundRecorder | None = None,
         hand_start: tuple[F64, F64] | None = None,
         log_every: _Log | None = None,
+        owns_recorder: bool = False,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"task: unknown {task!r}; choose one of {', '.join(TASKS)}")
@@ -105,6 +106,7 @@ class RoundRunner:
         self.world = world or World(SceneConfig(physics_dt_s=self.cfg.physics_dt_s))
         self.control_dt_s = self.cfg.control_dt_s
         self.recorder = recorder
+        self.owns_recorder = owns_recorder  # close the recorder when the round ends
         self.log_every = log_every or _Log()
         self.fsm = HandoverFSM(self.task, self.cfg)
         self.model = RobotModel("paper")
@@ -129,6 +131,7 @@ class RoundRunner:
     # ---- scene set-up -------------------------------------------------------------------------------
     def _reset(self, hand_start: tuple[F64, F64] | None) -> None:
         w, poses = self.world, self.cfg.poses
+        w.reset()
         p0, q0 = poses.base("start")
         w.set_robot_pose(p0, q0, np.zeros(2))
         w.set_arm_locked(True)
@@ -171,6 +174,16 @@ class RoundRunner:
         self._aborted = reason
         self.fsm.fail(self.world.t, f"aborted: {reason}")
         self._log_events()
+        self._close_recorder()
+
+    def _close_recorder(self) -> None:
+        if self.owns_recorder and self.recorder is not None:
+            self.recorder.close()
+            self.owns_recorder = False
+
+    def hand_start_pose(self) -> tuple[F64, F64]:
+        """Where the hand is at the start of the round (palm position m, wxyz), e.g. for a gizmo."""
+        return self.world.hand_pose()
 
     def view(self) -> WorldView:
         """What a participant sees now."""
@@ -208,6 +221,9 @@ class RoundRunner:
         self._n += 1
         if self.recorder is not None:
             self._log(tau)
+            if self.fsm.finished:
+                self._log_events()
+                self._close_recorder()
 
     def status(self) -> dict[str, Any]:
         """JSON-able status for the participant view and the dashboard (never names the behaviour)."""
@@ -456,3 +472,46 @@ def virtual_driver(task: Task, runner: RoundRunner, participant: VirtualParticip
             return participant.frame(view)
 
     return _Driver()
+
+
+def make_round(
+    world: World,
+    task: str,
+    behavior: str,
+    hand_source: object | None,
+    recorder_path: Path,
+    seed: int,
+    participant: str | None = None,
+    round_index: int | None = None,
+    cfg: HandoverConfig | None = None,
+) -> RoundRunner:
+    """The web's round factory: a RoundRunner on the session's World, logging to ``recorder_path``.
+
+    The participant and round index default to what the store's file layout says
+    (``<participant>/round-<k>[.a<n>].mcap``).
+    """
+    cfg = cfg or HandoverConfig()
+    name = Path(recorder_path).name
+    if round_index is None:
+        digits = name.removeprefix("round-").split(".")[0]
+        round_index = int(digits) if digits.isdigit() else 0
+    attempt = 1
+    parts = name.split(".")
+    if len(parts) > 2 and parts[1].startswith("a") and parts[1][1:].isdigit():
+        attempt = int(parts[1][1:])
+    meta = {
+        "participant": participant or Path(recorder_path).parent.name,
+        "round_index": round_index,
+        "attempt": attempt,
+        "task": task,
+        "behaviour": behavior,
+        "seed": int(seed),
+        "config": cfg.to_dict(),
+        "hand": getattr(hand_source, "name", "none"),
+    }
+    recorder = RoundRecorder(recorder_path, meta)
+    try:
+        return RoundRunner(task, behavior, cfg=cfg, world=world, recorder=recorder, owns_recorder=True)
+    except Exception:
+        recorder.close()
+        raise

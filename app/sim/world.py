@@ -89,6 +89,16 @@ class World:
         self.hand_holding = False
         mujoco.mj_forward(self.m, self.d)
 
+    def reset(self) -> None:
+        """Back to the model's initial state: time 0, constraints as authored, no grasp, light off."""
+        mujoco.mj_resetData(self.m, self.d)
+        self.robot_holding = False
+        self.hand_holding = False
+        self._qfrc_ext[:] = 0.0
+        self.f_ext_world = np.zeros(6)
+        self.set_signal(None)
+        mujoco.mj_forward(self.m, self.d)
+
     # ---- time and stepping ---------------------------------------------------------------------------
     @property
     def t(self) -> float:
