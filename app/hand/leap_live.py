@@ -108,7 +108,9 @@ class LeapWebSocketSource(LiveHandSource):
                         break
                     self.connections += 1
                     self._connected.set()
+                    # As leapjs does: frames also when the app is not focused, no gestures.
                     ws.send(json.dumps({"background": True}))
+                    ws.send(json.dumps({"focused": True}))
                     ws.send(json.dumps({"enableGestures": False}))
                     parser = LeapFrameParser(strict=False)
                     if clock.new_connection():
