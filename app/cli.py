@@ -247,19 +247,30 @@ def _simulate_study(args: argparse.Namespace) -> int:
     return 0
 
 
-def _demo(args: argparse.Namespace) -> int:
-    ns = argparse.Namespace(
-        behavior="both",
-        mode="paper",
-        actuation="paper",
-        force=5.0,
-        axis="x",
-        t_on=0.5,
-        t_off=3.5,
-        duration=10.0,
-        out=args.out,
+def _serve(args: argparse.Namespace) -> int:
+    from app.web import serve
+    from study.config import load_study
+
+    study = load_study(Path(args.study)) if args.study else None
+    serve(
+        study,
+        host=args.host,
+        port=args.port,
+        experimenter_port=args.experimenter_port,
+        data_root=args.data,
+        practice_s=args.practice_s,
+        max_sessions=args.max_sessions,
     )
-    return _validate_impedance(ns)
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    """The main job on its embedded default: the built-in demo study in the browser."""
+    ns = argparse.Namespace(
+        study=None, host="127.0.0.1", port=8080, experimenter_port=8081, data="data/studies",
+        practice_s=args.practice_s, max_sessions=4,
+    )
+    return _serve(ns)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -367,8 +378,18 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--config", help="round configuration TOML (HandoverConfig; default: built-in)")
     commands["simulate-study"] = _simulate_study
 
-    d = sub.add_parser("demo", help="run the main job on its built-in defaults")
-    d.add_argument("--out", default="out/demo")
+    se = sub.add_parser("serve", help="serve a study: participant and experimenter servers (127.0.0.1)")
+    se.add_argument("--study", help="study definition (TOML); default: the built-in demo study")
+    se.add_argument("--host", default="127.0.0.1")
+    se.add_argument("--port", type=int, default=8080, help="participant port")
+    se.add_argument("--experimenter-port", type=int, default=8081)
+    se.add_argument("--data", default="data/studies", help="where participants' data go")
+    se.add_argument("--practice-s", type=float, default=None, help="practice length (s); default the study's")
+    se.add_argument("--max-sessions", type=int, default=4)
+    commands["serve"] = _serve
+
+    d = sub.add_parser("demo", help="the main job on its built-in defaults: the demo study in the browser")
+    d.add_argument("--practice-s", type=float, default=None)
     commands["demo"] = _demo
 
     p.set_defaults(_commands=commands)
