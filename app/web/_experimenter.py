@@ -362,7 +362,10 @@ class ExperimenterApp:
     def update(self, now: float) -> None:
         with self._lock:
             views = list(self.views.values())
+        connected = self.server.get_clients()
         for v in views:
+            if v.client.client_id not in connected:
+                continue  # gone; its disconnect callback is on its way
             try:
                 v.update(now)
             except Exception as exc:  # noqa: BLE001 - one broken dashboard never stops the others

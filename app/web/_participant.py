@@ -463,7 +463,10 @@ class ParticipantApp:
         """Refresh every attached view (called by the scene worker at the scene rate)."""
         with self._lock:
             views = list(self.views.values())
+        connected = self.server.get_clients()
         for v in views:
+            if v.client.client_id not in connected:
+                continue  # gone; its disconnect callback is on its way
             try:
                 v.update(now)
             except Exception as exc:  # noqa: BLE001 - one broken client never stops the others

@@ -388,3 +388,12 @@ def answer_questionnaire(client: ProtocolClient, values: dict[int, int], submit:
         button = client.find_gui(label="Submit")
         assert button is not None
         client.click(button)
+
+
+def log_in(client: ProtocolClient, token: str, timeout_s: float = 10.0) -> bool:
+    """Enter ``token`` in the experimenter's login form; True once the dashboard arrived."""
+    if not client.wait(lambda: client.find_gui(label="Log in") is not None, timeout_s):
+        return False
+    client.set_gui(client.find_gui(label="Token"), token)  # type: ignore[arg-type]
+    client.click(client.find_gui(label="Log in"))  # type: ignore[arg-type]
+    return client.wait(lambda: client.find_gui(label="End session") is not None, 3.0)

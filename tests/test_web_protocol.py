@@ -1,0 +1,196 @@
+"""The participant server through viser's websocket protocol (no browser): scene, gizmo, questionnaire,
+independent sessions, and what a participant may never receive."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.web import WebApp, serve
+from app.web.testing import (
+    ProtocolClient,
+    answer_questionnaire,
+    enter_code,
+    placeholder_round_factory,
+    small_study,
+    wait_until,
+)
+
+
+@pytest.fixture
+def app(tmp_path: Path) -> Iterator[WebApp]:
+    # The placeholder round tells the participant its behaviour: the views must filter it out.
+    web = serve(
+        small_study(practice_s=0.3),
+        port=0,
+        experimenter_port=0,
+        data_root=tmp_path / "studies",
+        make_round=placeholder_round_factory(0.4, instruction="Take the bar ({behavior} round, {task})."),
+        track_dir=tmp_path,
+        block=False,
+        verbose=False,
+    )
+    yield web
+    web.stop()
+
+
+def _client(app: WebApp, code: str, storage: dict[str, str] | None = None) -> ProtocolClient:
+    c = ProtocolClient(app.participant_url, storage=storage, name=code)
+    assert enter_code(c, code), "the participant view did not arrive"
+    return c
+
+
+def test_before_the_code_only_the_entry_form(app: WebApp) -> None:
+    c = ProtocolClient(app.participant_url)
+    try:
+        assert c.wait(lambda: c.find_gui(label="Start", type_="GuiButtonMessage") is not None)
+        assert not any(n.startswith("/world") for n in c.scene)
+        c.set_gui(c.find_gui(label="Participant code"), "NOPE")  # type: ignore[arg-type]
+        c.click(c.find_gui(label="Start", type_="GuiButtonMessage"))  # type: ignore[arg-type]
+        assert c.wait(lambda: "not valid" in c.texts())
+        assert app.manager.sessions() == []
+        assert any("NOPE" in text for _w, _lvl, text in app.manager.notices)
+    finally:
+        c.close()
+
+
+def test_connect_streams_every_batch_once_and_the_eye_camera(app: WebApp) -> None:
+    app.manager.create_participant("P01")
+    c = _client(app, "P01")
+    try:
+        names = {f"/world/{b.name}" for b in app.manager.table.batches}
+        assert c.wait(lambda: names <= set(c.scene))
+        creations = [m["name"] for m in c.messages if m["type"] == "BatchedMeshesMessage"]
+        assert sorted(creations) == sorted(names)  # created once, never re-sent
+        # the scene keeps coming: pose updates of the moving batches only
+        assert c.wait(lambda: any(n.endswith("_moving_hand") for _t, n, _u in c.scene_updates))
+        assert not any("_static" in n for _t, n, _u in c.scene_updates)
+        eye = app.participants.eye
+        cams = [m for m in c.messages if m["type"] == "SetCameraPositionMessage"]
+        np.testing.assert_allclose(cams[-1]["position"], eye.position, atol=1e-6)
+        looks = [m for m in c.messages if m["type"] == "SetCameraLookAtMessage"]
+        np.testing.assert_allclose(looks[-1]["look_at"], (0.0, 0.0, 0.0), atol=1e-9)
+        assert c.wait(lambda: "Practice time left" in c.texts())
+    finally:
+        c.close()
+
+
+def test_gizmo_message_moves_the_simulated_hand(app: WebApp) -> None:
+    app.manager.create_participant("P01")
+    c = _client(app, "P01")
+    try:
+        s = app.manager.get("P01")
+        assert s is not None
+        assert wait_until(lambda: s.phase == "practice" and s.attached, 5)
+        target = np.array([0.02, 0.06, 0.08])
+        p0, q = s.world.hand_pose()
+        c.move_transform("/input/palm", target, s.gizmo.current().q_world_palm)
+        assert wait_until(lambda: np.linalg.norm(s.world.hand_pose()[0] - target) < 0.01, 5)
+        assert np.linalg.norm(p0 - target) > 0.1
+        # and the participant's scene shows it: the palm batch moved to the target
+        table = app.manager.table
+        palm = int(np.flatnonzero(table.dyn_bodies == s.world.hand_body)[0])
+        batch = next(b for b in table.batches if b.rows is not None and palm in b.rows)
+        row = int(np.flatnonzero(batch.rows == palm)[0])
+
+        def shown() -> np.ndarray:
+            pos = c.scene[f"/world/{batch.name}"]["props"]["batched_positions"]
+            return np.asarray(pos, dtype=float).reshape(-1, 3)[row]
+
+        snap_p = s.snapshot.p_world_geom[palm]  # type: ignore[union-attr]
+        assert c.wait(lambda: np.linalg.norm(shown() - snap_p) < 0.01)
+    finally:
+        c.close()
+
+
+def test_round_then_questionnaire_reaches_the_store(app: WebApp, tmp_path: Path) -> None:
+    app.manager.create_participant("P01")
+    c = _client(app, "P01")
+    try:
+        s = app.manager.get("P01")
+        assert s is not None
+        assert wait_until(lambda: s.phase == "ready", 5), s.phase
+        c.click(c.find_gui(label="Start round"))  # type: ignore[arg-type]
+        assert wait_until(lambda: s.phase == "questionnaire", 5), s.phase
+        assert c.wait(lambda: c.find_gui(label="Rating 3") and c.find_gui(label="Submit"))
+        # all three are required: submitting two refuses, and nothing is stored
+        answer_questionnaire(c, {1: 7, 2: 8})
+        assert c.wait(lambda: "missing: 3" in c.texts())
+        answers = tmp_path / "studies" / "webtest" / "P01" / "answers.jsonl"
+        assert not answers.exists()
+        answer_questionnaire(c, {3: 2})
+        assert wait_until(lambda: answers.exists() and s.phase == "ready", 5)
+        lines = [json.loads(x) for x in answers.read_text().splitlines()]
+        assert len(lines) == 1
+        assert lines[0]["round"] == 0 and lines[0]["answers"] == {"S1": 7, "S2": 8, "S3": 2}
+        assert c.wait(lambda: not c.modals)  # the questionnaire closed
+        session = json.loads((answers.parent / "session.json").read_text())
+        outcome = session["rounds"][0]["attempts"][0]["outcome"]
+        assert outcome["success"] is True and outcome["placeholder"] is True
+        # round 2, then the end screen
+        c.click(c.find_gui(label="Start round"))  # type: ignore[arg-type]
+        assert wait_until(lambda: s.phase == "questionnaire", 5)
+        assert c.wait(lambda: c.find_gui(label="Submit") is not None and len(c.modals) == 1)
+        answer_questionnaire(c, {1: 1, 2: 9, 3: 5})
+        assert wait_until(lambda: s.phase == "done", 5)
+        assert c.wait(lambda: "Thank you" in c.modals.values())
+        assert len(answers.read_text().splitlines()) == 2
+        # the runner's text named the behaviour: the participant never received it
+        assert not c.raw_contains("rigid") and not c.raw_contains("compliant")
+        assert c.raw_contains("Take the bar")
+    finally:
+        c.close()
+
+
+def test_two_clients_get_independent_sessions(app: WebApp) -> None:
+    app.manager.create_participant("P01")
+    app.manager.create_participant("P02")
+    a = _client(app, "P01")
+    b = _client(app, "P02")
+    try:
+        sa, sb = app.manager.get("P01"), app.manager.get("P02")
+        assert sa is not None and sb is not None and sa is not sb
+        assert sa.world is not sb.world and sa.world.d is not sb.world.d
+        assert sa.participant.dir != sb.participant.dir
+        assert wait_until(lambda: sa.phase == "practice" and sb.phase == "practice", 5)
+        a.move_transform("/input/palm", (0.0, 0.1, 0.1), sa.gizmo.current().q_world_palm)
+        assert wait_until(lambda: np.linalg.norm(sa.world.hand_pose()[0] - (0.0, 0.1, 0.1)) < 0.01, 5)
+        assert np.linalg.norm(sb.world.hand_pose()[0] - (0.0, 0.1, 0.1)) > 0.05  # b's hand did not move
+        assert a.storage and b.storage and a.storage != b.storage
+        assert not a.raw_contains("P02") and not b.raw_contains("P01")
+    finally:
+        a.close()
+        b.close()
+
+
+def test_session_limit_refuses_politely(tmp_path: Path) -> None:
+    web = serve(
+        small_study(practice_s=5.0),
+        port=0,
+        experimenter_port=0,
+        data_root=tmp_path / "s",
+        make_round=placeholder_round_factory(0.2),
+        max_sessions=1,
+        track_dir=None,
+        block=False,
+        verbose=False,
+    )
+    try:
+        web.manager.create_participant("P01")
+        web.manager.create_participant("P02")
+        a = _client(web, "P01")
+        b = ProtocolClient(web.participant_url)
+        assert b.wait(lambda: b.find_gui(label="Participant code") is not None)
+        b.set_gui(b.find_gui(label="Participant code"), "P02")  # type: ignore[arg-type]
+        assert b.wait(lambda: b.find_gui(label="Start", type_="GuiButtonMessage") is not None)
+        b.click(b.find_gui(label="Start", type_="GuiButtonMessage"))  # type: ignore[arg-type]
+        assert b.wait(lambda: "study is full" in b.texts())
+        assert web.manager.get("P02") is None
+        a.close()
+        b.close()
+    finally:
+        web.stop()
