@@ -14,7 +14,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import scipy
@@ -28,12 +28,16 @@ from study.analysis.stats import WilcoxonMethod, ZeroMethod, holm, paired_t, sig
 
 @dataclass(frozen=True)
 class AnalysisSettings:
-    """Choices of the analysis. ``compare = (a, b)``: tests use ``d = a - b`` per participant."""
+    """Choices of the analysis. ``compare = (a, b)``: tests use ``d = a - b`` per participant.
+    ``metric_family``: Holm families of the objective-metric tests: each metric across the tasks
+    ("metric", default) or all metric tests together ("all"); the questionnaire tests are always
+    one family."""
 
     wilcoxon_method: WilcoxonMethod = "auto"
     zero_method: ZeroMethod = "wilcox"
     alpha: float = 0.05
     compare: tuple[str, str] = ("rigid", "compliant")
+    metric_family: Literal["metric", "all"] = "metric"
     read_mcap: bool = True
     metrics: MetricSettings = field(default_factory=MetricSettings)
     dpi: int = 120
@@ -62,7 +66,7 @@ class PairedTestRow:
     Wilcoxon: ``w_plus``/``w_minus`` rank sums, ``statistic`` = min of the two, ``p_wilcoxon``,
     ``method`` (exact / asymptotic / none), ``n_zero`` zero differences, ``ties``; effect size
     ``rank_biserial``. Paired t: ``t``, ``df``, ``p_t``, the 95 % CI of the mean difference, Cohen's
-    ``dz``. ``p_holm`` / ``p_t_holm``: Holm-adjusted within ``family``.
+    ``dz``. ``p_holm`` / ``p_t_holm``: Holm-adjusted within ``holm_family`` ("name (size)").
     """
 
     family: str
@@ -90,6 +94,7 @@ class PairedTestRow:
     dz: float
     p_holm: float = math.nan
     p_t_holm: float = math.nan
+    holm_family: str = ""
 
 
 @dataclass(frozen=True)
@@ -246,8 +251,10 @@ def paired_tests(
     tasks: Sequence[str],
     measures: Sequence[str],
     settings: AnalysisSettings,
+    per_measure: bool = False,
 ) -> list[PairedTestRow]:
-    """One test per (task, measure) over participants with both behaviours; Holm within the family."""
+    """One test per (task, measure) over participants with both behaviours. Holm-adjusted within
+    the family: all the tests, or (``per_measure``) the tests of each measure across the tasks."""
     a, b = settings.compare
     rows: list[PairedTestRow] = []
     for task in tasks:
@@ -288,13 +295,16 @@ def paired_tests(
                     dz=float(t.dz),
                 )
             )
-    if rows:
-        p_holm = holm([r.p_wilcoxon for r in rows])
-        p_t_holm = holm([r.p_t for r in rows])
-        rows = [
-            _replace(r, p_holm=float(ph), p_t_holm=float(pth))
-            for r, ph, pth in zip(rows, p_holm, p_t_holm, strict=True)
-        ]
+    groups: dict[str, list[int]] = {}
+    for i, r in enumerate(rows):
+        groups.setdefault(f"{family}:{r.measure}" if per_measure else family, []).append(i)
+    for name, idx in groups.items():
+        p_holm = holm([rows[i].p_wilcoxon for i in idx])
+        p_t_holm = holm([rows[i].p_t for i in idx])
+        for i, ph, pth in zip(idx, p_holm, p_t_holm, strict=True):
+            rows[i] = _replace(
+                rows[i], p_holm=float(ph), p_t_holm=float(pth), holm_family=f"{name} ({len(idx)})"
+            )
     return rows
 
 
@@ -393,7 +403,7 @@ def _read_logs(data: StudyData, settings: AnalysisSettings) -> tuple[list[RoundR
         )
     for pid, ks in missing.items():
         n_run = sum(1 for r in data.rounds if r.participant == pid)
-        which = "every run round" if len(ks) == n_run else f"round(s) {ranges(ks)}"
+        which = "any run round" if len(ks) == n_run else f"round(s) {ranges(ks)}"
         problems.append(f"{pid}: no MCAP file for {which}: metrics from the outcome, no fluency metrics")
     return rows, problems
 
@@ -447,7 +457,9 @@ def analyze(
     m_means = participant_means(m_raw)
     names = [m.name for m in METRICS]
     m_desc = _descriptives(m_raw, m_means, data.tasks, behaviours, names)
-    m_tests = paired_tests("metrics", m_means, data.tasks, names, settings)
+    m_tests = paired_tests(
+        "metrics", m_means, data.tasks, names, settings, settings.metric_family == "metric"
+    )
 
     failures = failure_table(data.rounds, data.tasks, behaviours)
 

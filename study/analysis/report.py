@@ -273,6 +273,7 @@ _TEST_FIELDS = [
     "dz",
     "p_holm",
     "p_t_holm",
+    "holm_family",
 ]
 
 
@@ -333,6 +334,15 @@ def _methods_text(report: AnalysisReport, data: StudyData) -> list[str]:
         f"on a {lo}-{hi} scale; the design had {len(data.tasks)} tasks x {len(data.behaviours)} behaviours x "
         f"{data.repetitions or '?'} repetitions."
     )
+    n_min = min((r.n_pairs - r.n_zero for r in report.questionnaire_tests), default=0)
+    p_min = 2.0 ** (1 - n_min)
+    floor_text = (
+        f" With n = {n_min} non-zero differences (the fewest in any questionnaire test) the smallest "
+        f"attainable exact two-sided p-value is 2 / 2^n = {p_min:.4f}, so a Holm family of m such tests can "
+        f"reach alpha only where m x {p_min:.4f} < alpha."
+        if 0 < n_min <= 50 and s.wilcoxon_method != "asymptotic"
+        else ""
+    )
     stats_text = (
         "For each participant, task, behaviour and statement the answers of the repetitions were averaged "
         f"(the mean of the repetitions answered). {a.capitalize()} and {b.capitalize()} were compared on "
@@ -344,15 +354,21 @@ def _methods_text(report: AnalysisReport, data: StudyData) -> list[str]:
         f"correlation r = (W+ - W-) / (W+ + W-), positive when {a} is rated higher. A paired t-test "
         "(df = N - 1) with the mean difference, its 95 % confidence interval and Cohen's d_z is reported "
         "beside it. P-values were adjusted with the Holm-Bonferroni procedure within the family of the "
-        f"{n_q} questionnaire tests, and separately within the family of the {n_m} objective-metric tests "
-        f"(the same tests on per-participant means of the per-round metrics); alpha = {s.alpha} applies to "
-        "the adjusted p-values."
+        f"{n_q} questionnaire tests; the objective metrics (the same tests on per-participant means of the "
+        f"per-round metrics, {n_m} tests) were adjusted "
+        + (
+            "within each metric across the tasks"
+            if s.metric_family == "metric"
+            else f"as one family of {n_m}"
+        )
+        + f". alpha = {s.alpha} applies to the adjusted p-values."
+        + floor_text
     )
     failures = (
         "Failed handovers (Table 1) are counted from the outcome recorded for each run round (the answered "
         "attempt, or the latest attempt with an outcome): 'failed rounds' are rounds whose outcome was not "
-        "a success; 'failed attempts' is the sum of the outcomes' failed transfer attempts (a round can "
-        "retry a transfer, and a failed round counts its final failure there too). Interrupted attempts "
+        "a success; 'failed attempts' is the sum of the outcomes' failed_attempts, the failed transfer "
+        "attempts within a round (retries included, as the simulation counts them). Interrupted attempts "
         "without an outcome are not counted."
     )
     software = (
