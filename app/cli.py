@@ -141,16 +141,17 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _track(args: argparse.Namespace) -> int:
-    from app.hand.sources import track_convert, track_info
+    from app.hand.cli import track_convert_command, track_info_command
 
     if args.track_command == "info":
-        info = track_info(args.source)
-        for k, v in info.items():
-            print(f"{k}: {v}")
-    else:
-        info = track_convert(args.source, args.out)
-        print(f"wrote {args.out}: {info.get('frames')} frames, {info.get('duration_s')} s")
-    return 0
+        return track_info_command(args.source, as_json=args.json, config=args.config)
+    return track_convert_command(args.source, args.out, config=args.config)
+
+
+def _webcam(args: argparse.Namespace) -> int:
+    from app.hand.cli import webcam_command
+
+    return webcam_command(args.helper_args)
 
 
 def _run_participant(args: argparse.Namespace) -> int:
@@ -264,6 +265,16 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _analyze(args: argparse.Namespace) -> int:
+    try:
+        from study.analysis import analyze
+    except ImportError as exc:
+        raise CliError(f"the analysis (study.analysis) is not available here: {exc}") from None
+    report = analyze(args.study_dir, args.out)
+    print(report.summary())
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     """The main job on its embedded default: the built-in demo study in the browser."""
     ns = argparse.Namespace(
@@ -326,10 +337,21 @@ def build_parser() -> argparse.ArgumentParser:
     trs = tr.add_subparsers(dest="track_command", required=True)
     ti = trs.add_parser("info", help="frames, duration, rate, tracked fraction, hands")
     ti.add_argument("source")
+    ti.add_argument("--json", action="store_true")
+    ti.add_argument("--config", help="TOML file with a [hand] table (anchor, filter, retargeting)")
     tc = trs.add_parser("convert", help="write any hand source as a HandFrame track")
     tc.add_argument("source")
     tc.add_argument("out")
+    tc.add_argument("--config", help="TOML file with a [hand] table")
     commands["track"] = _track
+
+    wc = sub.add_parser(
+        "webcam",
+        help="webcam hand landmarks (MediaPipe, in its own .venv-webcam) streamed to the server",
+        description="Arguments after 'webcam' go to tools/webcam/webcam_landmarks.py (--port, --show, ...).",
+    )
+    wc.add_argument("helper_args", nargs=argparse.REMAINDER)
+    commands["webcam"] = _webcam
 
     rp = sub.add_parser(
         "run-participant",
@@ -387,6 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--practice-s", type=float, default=None, help="practice length (s); default the study's")
     se.add_argument("--max-sessions", type=int, default=4)
     commands["serve"] = _serve
+
+    an = sub.add_parser("analyze", help="the study's analysis: figures, tests and tables from a study folder")
+    an.add_argument("study_dir", help="the study folder (<root>/<study name>)")
+    an.add_argument("--out", required=True, help="folder for the report (outside the study folder)")
+    commands["analyze"] = _analyze
 
     d = sub.add_parser("demo", help="the main job on its built-in defaults: the demo study in the browser")
     d.add_argument("--practice-s", type=float, default=None)
