@@ -431,6 +431,10 @@ def analyze(
 
     round_rows, log_problems = _read_logs(data, settings)
     problems = data.problems + log_problems
+    if not data.participants:
+        problems.append(
+            f"{study_dir}: no participant folder with a readable session.json: nothing to analyse"
+        )
     a, b = settings.compare
     behaviours = [x for x in (a, b) if x in data.behaviours] + [x for x in data.behaviours if x not in (a, b)]
     if not (a in data.behaviours and b in data.behaviours) and data.participants:

@@ -128,7 +128,7 @@ def metrics_figure(
         ax.set_title(label, fontsize=9)
         ax.set_ylabel(unit, fontsize=8)
         ax.grid(axis="y", linewidth=0.3, alpha=0.6)
-        if k == 0:
+        if k == 0 and tasks and behaviours:
             ax.legend(fontsize=7)
     for k in range(len(metrics), n_rows * n_cols):
         axes[k // n_cols][k % n_cols].set_visible(False)
