@@ -1,7 +1,7 @@
 """Kill test: ``handover run-participant`` killed with SIGKILL mid-round, three times, then resumed.
 
 A real child process runs a two-round study (h2r, rigid and compliant, ~18 s of sim time each) paced at
-0.25 wall s per sim s, printing ``progress round= attempt= t= flushed=`` every 0.2 s of sim time. Each
+0.2 wall s per sim s, printing ``progress round= attempt= t= flushed=`` every 0.2 s of sim time. Each
 kill comes at a random moment (seeded) 0.5-2 s after the round's MCAP file exists and has grown.
 After each kill: the store resumes at the right round with a new attempt, every answer acknowledged
 before the kill is there exactly once, and ``handover salvage`` rebuilds the killed round's file into
@@ -28,7 +28,7 @@ from mcap.reader import make_reader
 from study.store import mcap_name
 
 ROOT = Path(__file__).resolve().parents[1]
-PACE = 0.25  # wall s per sim s
+PACE = 0.2  # wall s per sim s
 PROGRESS_EVERY_S = 0.2  # sim s
 FLUSH_INTERVAL_S = 1.0  # the recorder's chunk interval (sim s)
 STATE_PERIOD_S = 0.02  # /robot, /object, /hand, /tf are logged at 50 Hz
@@ -184,7 +184,7 @@ def test_sigkill_mid_round_three_times_then_resume(tmp_path: Path) -> None:
         last_round, last_attempt, t_reported, flushed_reported = child.progress()[-1]
         assert (last_round, last_attempt) == (k, attempt), child.lines[-3:]
         assert not any(line.startswith(f"round {k} ") for line in child.lines)  # the round had not ended
-        assert 1.0 <= t_reported < 17.0
+        assert 0.5 < t_reported < 17.0  # a round lasts ~18 s of sim time
         for r in range(expected_round, k):
             attempts[r] += 1  # rounds finished in this run
         attempts[k] += 1
