@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from app.control.model import RobotState
+from app.handover import _kernels
 from app.handover.config import MotionLimits
 from app.transforms import F64, mat_from_quat, quat_conj, quat_mul
 
@@ -46,6 +47,10 @@ class PoseMotion:
         self.t0 = 0.0
         self.T = 0.0
         self.q1 = self.q0.copy()
+        self.ang = 0.0
+        self.axis = np.array([1.0, 0.0, 0.0])
+        self.dp = np.zeros(3)
+        self._out = np.zeros(6)
 
     def plan(self, s: RobotState, p1: F64, q1: F64, t0: float) -> None:
         """Start a move from the state's pose to (p1, q1 wxyz) at time t0 (s)."""
@@ -56,6 +61,9 @@ class PoseMotion:
         self.dq = _rotvec(quat_mul(self.q1, quat_conj(self.q0)))
         d = float(np.linalg.norm(self.p1 - self.p0))
         ang = float(np.linalg.norm(self.dq))
+        self.ang = ang
+        self.axis = self.dq / ang if ang > 1e-12 else np.array([1.0, 0.0, 0.0])
+        self.dp = self.p1 - self.p0
         self.t0 = t0
         self.T = max(
             _duration(d, self.lim.v_max, self.lim.a_max), _duration(ang, self.lim.w_max, self.lim.w_max)
@@ -85,7 +93,24 @@ class PoseMotion:
         return p, q, v, du * self.dq
 
     def wrench(self, s: RobotState, t: float) -> tuple[F64, bool]:
-        """Body-frame wrench (6,) tracking the reference, and whether the target is reached."""
+        """Body-frame wrench (6,) tracking the reference, and whether the target is reached (compiled)."""
+        lim = self.lim
+        u, du = self._profile(t)
+        out = np.empty(6)
+        pos_err, rot_err, speed = _kernels.pd_wrench(
+            s.qpos, s.qvel, self.p0, self.dp, self.q0, self.axis, self.ang, u, du,
+            lim.kp_lin, lim.kd_lin, lim.kp_rot, lim.kd_rot, self.p1, self.q1, out,
+        )  # fmt: skip
+        arrived = (
+            t >= self.t0 + self.T
+            and pos_err < lim.arrive_pos_m
+            and rot_err < lim.arrive_rot_rad
+            and speed < lim.arrive_speed_mps
+        )
+        return out, arrived
+
+    def wrench_reference(self, s: RobotState, t: float) -> tuple[F64, bool]:
+        """The same as ``wrench`` in plain numpy (for tests and reading)."""
         lim = self.lim
         p_ref, q_ref, v_ref, w_ref = self.reference(t)
         R = mat_from_quat(s.q_world_base)

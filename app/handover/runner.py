@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import mujoco
 import numpy as np
 
 from app.control.gains import BEHAVIORS, load_gains
@@ -22,6 +23,7 @@ from app.control.impedance import Actuation, ControlOutput, ImpedanceController
 from app.control.model import RobotModel
 from app.hand.frame import HandFrame, sample_track
 from app.hand.retarget import RetargetConfig, synergy_fingers
+from app.handover import _kernels
 from app.handover.config import TASKS, HandoverConfig, Task
 from app.handover.fsm import PHASE, Commands, HandoverFSM, Observation, State
 from app.handover.motion import PoseMotion
@@ -126,6 +128,7 @@ class RoundRunner:
         self._peak_force = 0.0
         self._n_events_logged = 0
         self._finger_dof = int(self.world.m.joint("finger_left_joint").dofadr[0])
+        self._vel6 = np.zeros(6)
         self._reset(hand_start)
 
     # ---- scene set-up -------------------------------------------------------------------------------
@@ -188,8 +191,9 @@ class RoundRunner:
     def view(self) -> WorldView:
         """What a participant sees now."""
         w = self.world
-        bp, bq = w.bar_pose()
-        return WorldView(w.t, w.signal, bp, mat_from_quat(bq)[:, 2], w.robot_holding, w.hand_holding)
+        bp, (qw, qx, qy, qz) = w.bar_pose()
+        axis = np.array([2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy)])
+        return WorldView(w.t, w.signal, bp, axis, w.robot_holding, w.hand_holding)
 
     def tick(self, hand: HandFrame | None) -> None:
         """Advance one control period with the latest hand input (None = keep the last one)."""
@@ -299,29 +303,26 @@ class RoundRunner:
         self.hand_grab = float(hand.grab)
 
     def _observe(self) -> Observation:
-        w = self.world
-        v_site = w.site_velocity()
-        p_site, R_site = w.site_pose()
-        bp, bq = w.bar_pose()
-        axis = mat_from_quat(bq)[:, 2]
-        rel = p_site - bp
-        along = float(rel @ axis)
-        radial = float(np.linalg.norm(rel - along * axis))
-        in_gripper = radial < self.cfg.placement_radius_m and abs(along) < 0.11
-        finger_speed = abs(float(w.d.qvel[self._finger_dof]))
+        w, d = self.world, self.world.d
+        mujoco.mj_objectVelocity(w.m, d, mujoco.mjtObj.mjOBJ_SITE, w.grasp_site, self._vel6, 0)
+        a, b = w._bar_qadr, w._bar_vadr
+        speed, push, radial, along, bar_speed = _kernels.observe(
+            d.site_xpos[w.grasp_site], d.site_xmat[w.grasp_site], self._vel6, d.qpos[a : a + 7],
+            d.qvel[b : b + 3],
+        )  # fmt: skip
         return Observation(
             t_s=w.t,
             arrived=self._arrived,
-            gripper_speed_mps=float(np.linalg.norm(v_site[0:3])),
-            gripper_push_mps=-float(v_site[0:3] @ R_site[:, 0]),
+            gripper_speed_mps=speed,
+            gripper_push_mps=push,
             # the aperture costs a distance query: measured only where the FSM checks it
             aperture_m=w.gripper_aperture() if self.fsm.state is State.CHECK_GRASP else math.nan,
-            gripper_settled=finger_speed < 0.05,
-            bar_in_gripper=in_gripper,
+            gripper_settled=abs(float(d.qvel[self._finger_dof])) < 0.05,
+            bar_in_gripper=radial < self.cfg.placement_radius_m and abs(along) < 0.11,
             robot_holding=w.robot_holding,
             hand_holding=w.hand_holding,
             hand_tracked=self.hand_tracked,
-            bar_speed_mps=float(np.linalg.norm(w.bar_velocity())),
+            bar_speed_mps=bar_speed,
         )
 
     def _apply(self, c: Commands) -> None:

@@ -175,7 +175,7 @@ class World:
 
     def set_gripper(self, target_rad: float) -> None:
         """Finger angle command (0 open .. 1.25 closed), a position servo with limited force."""
-        self.d.ctrl[self._act_gripper] = float(np.clip(target_rad, GRIPPER_OPEN_RAD, GRIPPER_CLOSED_RAD))
+        self.d.ctrl[self._act_gripper] = min(max(float(target_rad), GRIPPER_OPEN_RAD), GRIPPER_CLOSED_RAD)
 
     @property
     def finger_angle(self) -> float:
@@ -211,8 +211,9 @@ class World:
             )
 
     # ---- grasp assist ---------------------------------------------------------------------------------
-    def bar_contacts(self) -> tuple[bool, bool, int, float]:
-        """Contacts with the bar now: (left pad, right pad, number of hand bodies, total normal force N)."""
+    def bar_contacts(self, with_force: bool = True) -> tuple[bool, bool, int, float]:
+        """Contacts with the bar now: (left pad, right pad, number of hand bodies, total normal force N;
+        0 unless ``with_force``)."""
         d = self.d
         n = d.ncon
         if n == 0:
@@ -240,8 +241,9 @@ class World:
                 hand_bodies.add(int(self.m.geom_bodyid[other]))
             else:
                 continue
-            mujoco.mj_contactForce(self.m, d, i, f6)
-            force += abs(float(f6[0]))
+            if with_force:
+                mujoco.mj_contactForce(self.m, d, i, f6)
+                force += abs(float(f6[0]))
         return left, right, len(hand_bodies), force
 
     def update_grasps(self, gripper_closing: bool, hand_grab: float) -> None:
@@ -253,8 +255,14 @@ class World:
         real: the weld only removes slip, which friction alone cannot hold reliably with the soft,
         mesh-based iCub fingers.
         """
-        left, right, n_hand, _ = self.bar_contacts()
         d = self.d
+        robot_may_engage = not self.robot_holding and gripper_closing
+        hand_may_engage = self.has_hand and not self.hand_holding and hand_grab >= 0.5
+        # the contact scan is only needed where a weld may engage (it costs ~10 us per contact)
+        left = right = False
+        n_hand = 0
+        if robot_may_engage or hand_may_engage:
+            left, right, n_hand, _ = self.bar_contacts(with_force=False)
         if self.robot_holding and not gripper_closing:
             self.robot_holding = False
             d.eq_active[self._eq_grasp_robot] = 0
