@@ -137,7 +137,9 @@ def test_scan_matches_mcaps_own_non_seeking_reader_on_whole_and_cut_files(tmp_pa
             theirs = collect(
                 (c.topic, m.log_time, m.data) for _s, c, m in reader.iter_messages(log_time_order=False)
             )
-        assert ours == theirs, cut
+        for topic in {m[0] for m in theirs} | {m[0] for m in ours}:  # each topic in file order
+            assert [m for m in ours if m[0] == topic] == [m for m in theirs if m[0] == topic], (cut, topic)
+        assert len(ours) == len(theirs)
         log = read_round_log(part)
         assert log.complete == (cut == len(data))
         assert sum(log.messages.values()) == len(theirs)

@@ -54,7 +54,13 @@ def questionnaire_figure(
     """Rows = ``tasks``, columns = ``statements``; ``bars[(task, behaviour, statement)]`` is
     (mean, sd, n); ``pvalues[(task, statement)]`` is printed above each panel."""
     n_rows, n_cols = max(len(tasks), 1), max(len(statements), 1)
-    fig = Figure(figsize=(2.6 * n_cols + 0.6, 2.2 * n_rows + 0.6), layout="constrained")
+    width, height = 2.6 * n_cols + 1.0, 2.3 * n_rows + 0.8
+    fig = Figure(figsize=(width, height))
+    # fixed margins (inches) instead of a layout engine: as good here and twice as fast to draw
+    fig.subplots_adjust(
+        left=1.0 / width, right=1 - 0.15 / width, bottom=0.35 / height, top=1 - 0.65 / height,
+        wspace=0.12, hspace=0.45,
+    )  # fmt: skip
     axes = fig.subplots(n_rows, n_cols, squeeze=False, sharey=True)
     lo, hi = scale
     for i, task in enumerate(tasks or [""]):
@@ -84,7 +90,7 @@ def questionnaire_figure(
                 construct = (constructs or {}).get(sid, "")
                 ax.annotate(
                     f"{sid}" + (f" ({construct})" if construct else ""),
-                    xy=(0.5, 1.22),
+                    xy=(0.5, 1.2),
                     xycoords="axes fraction",
                     ha="center",
                     fontsize=10,
@@ -105,7 +111,12 @@ def metrics_figure(
     n = max(len(metrics), 1)
     n_cols = min(n, 3)
     n_rows = math.ceil(n / n_cols)
-    fig = Figure(figsize=(3.6 * n_cols, 2.6 * n_rows), layout="constrained")
+    width, height = 3.6 * n_cols, 2.6 * n_rows
+    fig = Figure(figsize=(width, height))
+    fig.subplots_adjust(
+        left=0.65 / width, right=1 - 0.15 / width, bottom=0.35 / height, top=1 - 0.35 / height,
+        wspace=0.35, hspace=0.5,
+    )  # fmt: skip
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
     width = 0.8 / max(len(behaviours), 1)
     for k, (name, label, unit) in enumerate(metrics):

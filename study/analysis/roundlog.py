@@ -67,9 +67,14 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     raise McapDamage(f"unsupported chunk compression {compression!r}")
 
 
+#: topic -> (log times ns, payloads) of the messages of one chunk.
+Batch = dict[str, tuple[list[int], list[memoryview]]]
+
+
 class McapScan:
-    """Iterate (topic, log_time ns, payload) over every message of an MCAP stream in file order,
-    for ``topics`` (None: all), reading front to back once.
+    """Iterate (topic, log_time ns, payload) over every message of an MCAP stream, for ``topics``
+    (None: all), reading front to back once: chunk by chunk, within a chunk topic by topic, and
+    each topic's messages in file order (:meth:`batches` gives the same grouped per chunk).
 
     Iteration ends at the footer (and its closing magic); it raises :class:`McapDamage` (or a
     decompression error) at the first damaged record. ``data_complete`` turns True once the data
@@ -92,6 +97,14 @@ class McapScan:
             self._wanted.add(cid)
 
     def __iter__(self) -> Iterator[tuple[str, int, memoryview]]:
+        for batch in self.batches():
+            for topic, (times, payloads) in batch.items():
+                for t, payload in zip(times, payloads, strict=True):
+                    yield topic, t, payload
+
+    def batches(self) -> Iterator[Batch]:
+        """The same messages, one batch per chunk (or per message outside chunks): topic ->
+        (log times ns, payloads), each list in file order."""
         f = self._f
         head = f.read(8)
         if head != MAGIC:
@@ -128,11 +141,13 @@ class McapScan:
             elif opcode == _OP_MESSAGE:
                 cid, log_ns = struct.unpack_from("<H4xQ", body, 0)
                 if cid in self._wanted:
-                    yield self._channels[cid], log_ns, memoryview(body)[22:]
+                    yield {self._channels[cid]: ([log_ns], [memoryview(body)[22:]])}
             elif opcode == _OP_CHUNK:
-                yield from self._chunk(body, where)
+                batch = self._chunk(body, where)
+                if batch:
+                    yield batch
 
-    def _chunk(self, body: bytes, where: str) -> Iterator[tuple[str, int, memoryview]]:
+    def _chunk(self, body: bytes, where: str) -> Batch:
         size, chunk_crc = struct.unpack_from("<QI", body, 16)
         compression, pos = _string(body, 28)
         (n,) = struct.unpack_from("<Q", body, pos)
@@ -140,19 +155,39 @@ class McapScan:
         if chunk_crc and zlib.crc32(data) != chunk_crc:
             raise McapDamage(f"chunk at {where}: CRC mismatch")
         view = memoryview(data)
+        by_channel: dict[int, tuple[list[int], list[memoryview]]] = {}
+        wanted, unpack = self._wanted, struct.unpack_from
         i, end = 0, len(data)
-        while i < end:
-            op, rec_len = data[i], struct.unpack_from("<Q", data, i + 1)[0]
-            j = i + 9
-            if j + rec_len > end:
-                raise McapDamage(f"chunk at {where}: a record overruns the chunk")
-            if op == _OP_MESSAGE:
-                cid, log_ns = struct.unpack_from("<H4xQ", data, j)
-                if cid in self._wanted:
-                    yield self._channels[cid], log_ns, view[j + 22 : j + rec_len]
-            elif op == _OP_CHANNEL:
-                self._channel(data, j)
-            i = j + rec_len
+        try:
+            while i < end:
+                op = data[i]
+                if op == _OP_MESSAGE:
+                    rec_len, cid, log_ns = unpack("<QH4xQ", data, i + 1)
+                    j = i + 9
+                    if j + rec_len > end:
+                        break
+                    if cid in wanted:
+                        slot = by_channel.get(cid)
+                        if slot is None:
+                            slot = by_channel[cid] = ([], [])
+                        slot[0].append(log_ns)
+                        slot[1].append(view[j + 22 : j + rec_len])
+                else:
+                    (rec_len,) = unpack("<Q", data, i + 1)
+                    j = i + 9
+                    if op == _OP_CHANNEL:
+                        self._channel(data, j)
+                i = j + rec_len
+        except struct.error:
+            raise McapDamage(f"chunk at {where}: a record overruns the chunk") from None
+        if i != end:
+            raise McapDamage(f"chunk at {where}: a record overruns the chunk")
+        batch: Batch = {}
+        for cid, (times, payloads) in by_channel.items():
+            old = batch.setdefault(self._channels[cid], ([], []))
+            old[0].extend(times)
+            old[1].extend(payloads)
+        return batch
 
 
 TOPICS = ("/meta", "/fsm", "/hand", "/controller", "/object")
@@ -169,9 +204,12 @@ class _Hand(msgspec.Struct):
     tracked: bool = True
 
 
+Vec6 = tuple[float, float, float, float, float, float]
+
+
 class _Controller(msgspec.Struct):
-    x_tilde: list[float]
-    f_ext: list[float]
+    x_tilde: Vec6
+    f_ext: Vec6
     ic_on: bool = True
 
 
@@ -179,13 +217,32 @@ class _Object(msgspec.Struct):
     holder: str = ""
 
 
-_DECODERS: dict[str, msgspec.json.Decoder[Any]] = {
-    "/meta": msgspec.json.Decoder(dict[str, Any]),
-    "/fsm": msgspec.json.Decoder(_Fsm),
-    "/hand": msgspec.json.Decoder(_Hand),
-    "/controller": msgspec.json.Decoder(_Controller),
-    "/object": msgspec.json.Decoder(_Object),
+_TYPES: dict[str, Any] = {
+    "/meta": dict[str, Any],
+    "/fsm": _Fsm,
+    "/hand": _Hand,
+    "/controller": _Controller,
+    "/object": _Object,
 }
+_ONE = {topic: msgspec.json.Decoder(t) for topic, t in _TYPES.items()}
+_MANY = {topic: msgspec.json.Decoder(list[t]) for topic, t in _TYPES.items()}  # type: ignore[valid-type]
+
+
+def _decode(topic: str, times: list[int], payloads: list[memoryview]) -> tuple[list[int], list[Any], int]:
+    """Decode one batch of a topic in one call (a JSON array of the payloads); when that fails,
+    one by one: (times, messages) of the good ones and the number of bad ones."""
+    try:
+        return times, _MANY[topic].decode(b"[" + b",".join(payloads) + b"]"), 0
+    except msgspec.DecodeError:
+        pass
+    good_t, good, bad = [], [], 0
+    for t, payload in zip(times, payloads, strict=True):
+        try:
+            good.append(_ONE[topic].decode(payload))
+            good_t.append(t)
+        except msgspec.DecodeError:
+            bad += 1
+    return good_t, good, bad
 
 
 @dataclass
@@ -228,64 +285,55 @@ def read_round_log(path: str | Path) -> RoundLog:
     """
     path = Path(path)
     log = RoundLog(path=path)
-    hand_t: list[float] = []
-    hand_p: list[tuple[float, float, float]] = []
-    hand_tr: list[bool] = []
-    ctrl_t: list[float] = []
-    ctrl_x: list[list[float]] = []
-    ctrl_f: list[list[float]] = []
-    ctrl_on: list[bool] = []
+    times: dict[str, list[int]] = {topic: [] for topic in TOPICS}
+    msgs: dict[str, list[Any]] = {topic: [] for topic in TOPICS}
     last_ns: int | None = None
-    counts: dict[str, int] = {}
     with open(path, "rb") as f:
         scan = McapScan(f, TOPICS)
         try:
-            for topic, t_ns, data in scan:
-                last_ns = t_ns if last_ns is None else max(last_ns, t_ns)
-                counts[topic] = counts.get(topic, 0) + 1
-                t = t_ns / NS_PER_S
-                try:
-                    msg = _DECODERS[topic].decode(data)
-                except (msgspec.DecodeError, KeyError):
-                    log.bad_messages += 1
-                    continue
-                if topic == "/controller":
-                    if len(msg.x_tilde) < 3 or len(msg.f_ext) < 3:
-                        log.bad_messages += 1
-                        continue
-                    ctrl_t.append(t)
-                    ctrl_x.append(msg.x_tilde[:3])
-                    ctrl_f.append(msg.f_ext[:3])
-                    ctrl_on.append(msg.ic_on)
-                elif topic == "/hand":
-                    hand_t.append(t)
-                    hand_p.append(msg.p)
-                    hand_tr.append(msg.tracked)
-                elif topic == "/fsm":
-                    log.fsm.append((t, msg.from_state, msg.to_state, msg.reason))
-                elif topic == "/object":
-                    log.holder.append((t, msg.holder))
-                elif log.meta is None:
-                    log.meta = msg
+            for batch in scan.batches():
+                for topic, (t_ns, payloads) in batch.items():
+                    latest = max(t_ns)
+                    last_ns = latest if last_ns is None else max(last_ns, latest)
+                    log.messages[topic] = log.messages.get(topic, 0) + len(t_ns)
+                    good_t, good, bad = _decode(topic, t_ns, payloads)
+                    log.bad_messages += bad
+                    times[topic] += good_t
+                    msgs[topic] += good
             log.complete = True
         except Exception as exc:  # short reads, struct/zstd/CRC errors: the damaged tail
             log.problem = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
             if scan.data_complete:
                 log.problem += " (after the data section: every message was read)"
         log.data_complete = scan.data_complete
-    log.messages = counts
     log.last_t = None if last_ns is None else last_ns / NS_PER_S
-    if hand_t:
-        order = np.argsort(np.asarray(hand_t), kind="stable")
-        log.hand_t = np.asarray(hand_t)[order]
-        log.hand_p = np.asarray(hand_p, dtype=float).reshape(-1, 3)[order]
-        log.hand_tracked = np.asarray(hand_tr, dtype=bool)[order]
-    if ctrl_t:
-        order = np.argsort(np.asarray(ctrl_t), kind="stable")
-        log.ctrl_t = np.asarray(ctrl_t)[order]
-        log.ctrl_pos_err = np.linalg.norm(np.asarray(ctrl_x, dtype=float), axis=1)[order]
-        log.ctrl_force = np.linalg.norm(np.asarray(ctrl_f, dtype=float), axis=1)[order]
-        log.ctrl_ic_on = np.asarray(ctrl_on, dtype=bool)[order]
-    log.fsm.sort(key=lambda e: e[0])
-    log.holder.sort(key=lambda e: e[0])
+
+    def seconds(topic: str) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+        t = np.asarray(times[topic], dtype=np.float64) / NS_PER_S
+        return t, np.argsort(t, kind="stable")
+
+    if msgs["/meta"]:
+        log.meta = msgs["/meta"][0]
+    t, order = seconds("/fsm")
+    log.fsm = [(float(t[i]), msgs["/fsm"][i].from_state, msgs["/fsm"][i].to_state, msgs["/fsm"][i].reason)
+               for i in order]  # fmt: skip
+    t, order = seconds("/object")
+    log.holder = [(float(t[i]), msgs["/object"][i].holder) for i in order]
+    hand = msgs["/hand"]
+    if hand:
+        t, order = seconds("/hand")
+        log.hand_t = t[order]
+        log.hand_p = np.asarray([m.p for m in hand], dtype=float).reshape(-1, 3)[order]
+        log.hand_tracked = np.asarray([m.tracked for m in hand], dtype=bool)[order]
+    ctrl = msgs["/controller"]
+    if ctrl:
+        t, order = seconds("/controller")
+        log.ctrl_t = t[order]
+        log.ctrl_pos_err = np.linalg.norm(np.asarray([m.x_tilde for m in ctrl], dtype=float)[:, :3], axis=1)[
+            order
+        ]
+        log.ctrl_force = np.linalg.norm(np.asarray([m.f_ext for m in ctrl], dtype=float)[:, :3], axis=1)[
+            order
+        ]
+        log.ctrl_ic_on = np.asarray([m.ic_on for m in ctrl], dtype=bool)[order]
     return log
