@@ -68,3 +68,18 @@ def test_vectorised_simulation_has_the_scalar_models_means() -> None:
     assert np.mean(scalar) == pytest.approx(a[:, :, 1, 0, :, 0].mean(), abs=0.1)
     failed = simulate_answers(m, rng, 100, 10, failed=np.ones((1, 1, 3, 2, 2), bool))
     assert a[..., 0].mean() - failed[..., 0].mean() == pytest.approx(1.5, abs=0.15)  # the S1 penalty
+
+
+def test_analysis_and_response_model_import_neither_app_nor_simulation_nor_ui() -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys, study.analysis, study.analysis.synthetic, study.response_model\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in {'app', 'mujoco', 'viser', 'pinocchio'})\n"
+        "print(','.join(bad))"
+    )
+    repo = Path(__file__).resolve().parent.parent
+    out = subprocess.run([sys.executable, "-c", code], cwd=repo, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""

@@ -10,18 +10,21 @@ from __future__ import annotations
 
 import math
 import os
+import platform
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
+import matplotlib
 import numpy as np
 import scipy
 
 from study.analysis.figures import FigureInfo, metrics_figure, questionnaire_figure, render
 from study.analysis.load import RoundData, StudyData, load_study_data, ranges
 from study.analysis.metrics import METRICS, MetricSettings, RoundMetrics, round_metrics
+from study.analysis.report import write_outputs
 from study.analysis.roundlog import RoundLog, read_round_log
 from study.analysis.stats import WilcoxonMethod, ZeroMethod, holm, paired_t, signed_rank
 
@@ -190,10 +193,6 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             return "unknown"
 
-    import platform
-
-    import matplotlib
-
     return {
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -302,16 +301,10 @@ def paired_tests(
         p_holm = holm([rows[i].p_wilcoxon for i in idx])
         p_t_holm = holm([rows[i].p_t for i in idx])
         for i, ph, pth in zip(idx, p_holm, p_t_holm, strict=True):
-            rows[i] = _replace(
+            rows[i] = replace(
                 rows[i], p_holm=float(ph), p_t_holm=float(pth), holm_family=f"{name} ({len(idx)})"
             )
     return rows
-
-
-def _replace(row: PairedTestRow, **changes: Any) -> PairedTestRow:
-    from dataclasses import replace
-
-    return replace(row, **changes)
 
 
 def failure_table(
@@ -420,8 +413,6 @@ def analyze(
     :mod:`study.analysis.report`). Problems with the data (missing or damaged files, unfinished
     participants, answers without a round) are listed in the report; the rest is analysed.
     """
-    from study.analysis.report import write_outputs
-
     settings = settings or AnalysisSettings()
     study_dir, out_dir = Path(study_dir), Path(out_dir)
     data = load_study_data(study_dir)

@@ -25,12 +25,14 @@ import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from study.analysis.core import AnalysisReport, DescriptiveRow, PairedTestRow
 from study.analysis.figures import TASK_LABELS, p_label
 from study.analysis.load import StudyData
 from study.analysis.metrics import METRICS, MetricDef
+
+if TYPE_CHECKING:  # core imports this module to write its report
+    from study.analysis.core import AnalysisReport, DescriptiveRow, PairedTestRow
 
 # -- a small document model ---------------------------------------------------------------------------
 

@@ -20,19 +20,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from study.analysis.metrics import STATE_PHASES
 from study.config import DEFAULT_STUDY, StudyConfig
 from study.recorder import RoundRecorder
 from study.response_model import ResponseModel
 from study.store import StudyStore
 
-PHASES = {
-    "idle": "approach", "open_gripper": "approach", "move_to_object": "approach", "grasp_object": "approach",
-    "move_to_handover": "approach", "ic_on": "transfer", "signal": "transfer", "wait_for_pull": "transfer",
-    "release": "transfer", "wait_for_object": "transfer", "close_gripper": "transfer",
-    "check_grasp": "transfer", "reopen": "transfer", "signal_failure": "transfer",
-    "wait_hand_release": "transfer", "hold": "transfer", "ic_off": "retraction", "retract": "retraction",
-    "done": "end", "failed": "end",
-}  # fmt: skip
+PHASES = STATE_PHASES
 
 #: Paper Table 1 as failure probabilities per round (failed rounds / 20 rounds per condition).
 PAPER_FAILURE_PROB: Mapping[tuple[str, str], float] = {
