@@ -54,7 +54,7 @@ def test_the_built_in_effect_is_found_in_the_right_direction(study: tuple) -> No
         assert (
             np.sign(t.mean_diff) == sign and np.sign(t.rank_biserial) == sign and abs(t.rank_biserial) > 0.8
         )
-        assert t.method == "exact" and t.zero_method == "wilcox"
+        assert t.method in ("exact", "permutation") and t.zero_method == "wilcox"
     # the objective metrics of the synthetic rounds: rigid pulls harder with a smaller gripper error
     assert all(report.test(task, "peak_force_n", "metrics").p_wilcoxon < 0.01 for task in report.tasks)
     assert all(report.test(task, "gripper_error_rms_m", "metrics").mean_diff < 0 for task in report.tasks)

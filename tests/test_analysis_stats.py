@@ -46,7 +46,7 @@ def test_hand_checked_example_statistic_pvalue_and_effect_size() -> None:
     assert float(r.statistic) == min(w_plus, w_minus)
     assert float(r.pvalue) == pytest.approx(p_enumerated, abs=1e-15)
     assert float(r.rank_biserial) == pytest.approx(rank_biserial)
-    assert str(r.method) == "exact" and bool(r.ties) and int(r.n_zero) == 1 and int(r.n) == 8
+    assert str(r.method) == "permutation" and bool(r.ties) and int(r.n_zero) == 1 and int(r.n) == 8
 
     t = paired_t(np.array(d))
     ref = stats.ttest_rel(RIGID, COMPLIANT)
@@ -81,7 +81,9 @@ def test_agrees_with_scipy_exact_permutation_and_asymptotic() -> None:
             assert float(corr.pvalue) == pytest.approx(ref.pvalue, rel=1e-12)
     # continuous data, no ties: scipy's exact distribution
     x, y = rng.normal(size=(2, 11))
-    assert float(signed_rank(x - y).pvalue) == pytest.approx(stats.wilcoxon(x, y, method="exact").pvalue)
+    untied = signed_rank(x - y)
+    assert float(untied.pvalue) == pytest.approx(stats.wilcoxon(x, y, method="exact").pvalue)
+    assert str(untied.method) == "exact"
 
 
 def test_vectorised_slices_equal_one_at_a_time_and_nan_is_a_missing_pair() -> None:

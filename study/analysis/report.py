@@ -376,9 +376,18 @@ def _methods_text(report: AnalysisReport, data: StudyData) -> list[str]:
     software = (
         f"Computed with Python {v['python']}, NumPy {v['numpy']}, SciPy {v['scipy']} (paired t and normal "
         f"distributions, ranks), matplotlib {v['matplotlib']} and mcap {v['mcap']} (zerog-handover "
-        f"{v['zerog-handover']}); Wilcoxon methods used: {', '.join(methods) or 'none'}."
+        f"{v['zerog-handover']}). Wilcoxon p-values by method (exact: no ties or zeros; permutation: all "
+        f"sign flips with ties or zeros; none: no non-zero difference): questionnaire "
+        f"{_method_counts(report.questionnaire_tests)}; metrics {_method_counts(report.metric_tests)}."
     )
     return [participants, stats_text, failures, software]
+
+
+def _method_counts(rows: Sequence[PairedTestRow]) -> str:
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r.method] = counts.get(r.method, 0) + 1
+    return ", ".join(f"{k} {n}" for k, n in sorted(counts.items())) or "no tests"
 
 
 def _metric_definitions(report: AnalysisReport) -> list[str]:

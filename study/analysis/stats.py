@@ -55,8 +55,10 @@ class SignedRankResult:
 
     ``n``: pairs present (non-NaN); ``n_zero``: zero differences among them; ``n_ranked``: pairs
     entering the ranks (``n - n_zero`` for wilcox, ``n`` for pratt); ``ties``: any tied ``|d|``
-    among the ranked non-zero differences; ``method``: "exact", "asymptotic" or "none" (no non-zero
-    difference: p = 1); ``z``: the normal deviate (NaN where exact).
+    among the ranked non-zero differences; ``method``: "exact" (the exact distribution, no ties or
+    zeros), "permutation" (the same counting with ties or zeros: the exact conditional distribution
+    over all sign flips), "asymptotic", or "none" (no non-zero difference: p = 1); ``z``: the
+    normal deviate (NaN unless asymptotic).
     """
 
     w_plus: F64
@@ -195,7 +197,9 @@ def signed_rank(
     )
     none = n_nonzero == 0
     pvalue = np.where(none, 1.0, p_asym)
-    chosen = np.where(none, "none", np.where(want_exact, "exact", "asymptotic")).astype(np.str_)
+    conditional = ties | (n_zero > 0)
+    exact_label = np.where(conditional, "permutation", "exact")
+    chosen = np.where(none, "none", np.where(want_exact, exact_label, "asymptotic")).astype(np.str_)
 
     exact_idx = np.flatnonzero((want_exact & ~none).reshape(-1))
     if exact_idx.size:
