@@ -121,6 +121,15 @@ def test_untracked_samples_are_idle_and_threshold_is_a_setting(tmp_path: Path) -
     assert active[(starts > 8.1) & (starts < 8.9)].all()
     lazy = hand_activity(log, MetricSettings(hand_speed_threshold_mps=0.5))[2]
     assert not lazy.any()  # 0.2 m/s is below a 0.5 m/s threshold
+    slow = read_round_log(path)  # the hand logged at 5 Hz: the window widens to the neighbours
+    keep = np.arange(slow.hand_t.size) % 20 == 0
+    slow.hand_t, slow.hand_p, slow.hand_tracked = (
+        slow.hand_t[keep],
+        slow.hand_p[keep],
+        slow.hand_tracked[keep],
+    )
+    starts, ends, active = hand_activity(slow, MetricSettings(hand_max_gap_s=0.3))
+    assert active[(starts > 5.7) & (starts < 6.6)].all() and not active[starts < 5.0].any()
 
 
 def test_scan_matches_mcaps_own_non_seeking_reader_on_whole_and_cut_files(tmp_path: Path) -> None:

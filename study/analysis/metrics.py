@@ -22,7 +22,8 @@ Definitions (all times in s since the round's start; :class:`MetricSettings` hol
 
   * human active: the palm speed exceeds ``hand_speed_threshold_mps`` (0.05 m/s). The speed at a
     tracked ``/hand`` sample is ``|p(t + w/2) - p(t - w/2)| / w`` over the tracked samples nearest
-    those times (w = ``hand_speed_window_s``, 0.1 s, which smooths tracking jitter). A sample's
+    those times (w = ``hand_speed_window_s``, 0.1 s, which smooths tracking jitter; at least the
+    neighbouring samples when the hand is logged slower than 1/w). A sample's
     activity holds until the next sample, for at most ``hand_max_gap_s`` (0.25 s); untracked
     samples and gaps count as idle.
   * robot active: the FSM is in a state in which the robot moves or acts
@@ -233,8 +234,10 @@ def hand_activity(
     speed_tracked = np.zeros(tt.size)
     if tt.size >= 2:
         half = settings.hand_speed_window_s / 2.0
-        lo = np.searchsorted(tt, tt - half, side="left")
-        hi = np.searchsorted(tt, tt + half, side="right") - 1
+        idx = np.arange(tt.size)
+        # the tracked samples nearest t -+ w/2, at least the neighbours (hand logs slower than 1/w)
+        lo = np.minimum(np.searchsorted(tt, tt - half, side="left"), np.maximum(idx - 1, 0))
+        hi = np.maximum(np.searchsorted(tt, tt + half, side="right") - 1, np.minimum(idx + 1, tt.size - 1))
         ok = hi > lo
         dt = np.where(ok, tt[hi] - tt[lo], 1.0)
         dist = np.linalg.norm(pt[hi] - pt[lo], axis=1)
