@@ -179,7 +179,10 @@ def build_spec(cfg: SceneConfig = SceneConfig(), scene_xml: Path = SCENE_XML) ->
     spec.option.timestep = cfg.physics_dt_s
     # grasp assist of the robot (see World.update_grasps): off until the pads close on the bar
     grasp_robot = spec.add_equality(
-        type=mujoco.mjtEq.mjEQ_WELD, name="grasp_robot", name1="arm_distal", name2="bar",
+        type=mujoco.mjtEq.mjEQ_WELD,
+        name="grasp_robot",
+        name1="arm_distal",
+        name2="bar",
         objtype=mujoco.mjtObj.mjOBJ_BODY,
     )
     grasp_robot.active = False
@@ -198,7 +201,10 @@ def build_spec(cfg: SceneConfig = SceneConfig(), scene_xml: Path = SCENE_XML) ->
         weld.data = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0], dtype=float)  # identity relpose
         weld.solref = np.array([cfg.servo.weld_timeconst_s, cfg.servo.weld_dampratio])
         grasp_hand = spec.add_equality(
-            type=mujoco.mjtEq.mjEQ_WELD, name="grasp_hand", name1=HAND_PALM_BODY, name2="bar",
+            type=mujoco.mjtEq.mjEQ_WELD,
+            name="grasp_hand",
+            name1=HAND_PALM_BODY,
+            name2="bar",
             objtype=mujoco.mjtObj.mjOBJ_BODY,
         )
         grasp_hand.active = False
