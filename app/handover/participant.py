@@ -12,8 +12,7 @@ the bar's upper half (0.06 m above its centre), the robot its lower half.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -26,7 +25,7 @@ from app.transforms import F64, quat_from_mat
 Variant = Literal["normal", "never_take", "let_go", "place_outside_first"]
 VARIANTS: tuple[Variant, ...] = ("normal", "never_take", "let_go", "place_outside_first")
 
-R_WORLD_PALM = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]).T.T  # columns x, y, z
+# palm frame in the world: x (fingers) -> -x, y -> +z (thumb up), z (back of the hand) -> +y
 R_WORLD_PALM = np.column_stack([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
 Q_WORLD_PALM = quat_from_mat(R_WORLD_PALM)
 GRASP_IN_PALM = np.array([0.02, 0.0, -0.02])  # bar axis point in the palm frame (m)
@@ -194,11 +193,8 @@ class VirtualParticipant:
         """Robot-to-human part: reach, grasp, pull."""
         p = self.p
         if self.stage in ("wait_signal", "released_wait") and v.signal == "ready" and v.robot_holding:
-            if p.variant == "never_take":
-                return
-            if t - self._t_stage < p.reaction_s and self.stage == "seen":
-                return
-            self._go("seen", t)
+            if p.variant != "never_take":  # that person never reacts to the offer
+                self._go("seen", t)
         elif self.stage == "seen" and t - self._t_stage >= p.reaction_s:
             grasp = palm_for_bar_point(self._grip_point(v), np.array(p.grasp_offset))
             self._move_to(grasp + np.array([0.0, 0.07, 0.0]), t, p.reach_speed)
@@ -264,23 +260,3 @@ class VirtualParticipant:
             self._move_to(np.array(p.rest), t, p.reach_speed)
             self._gives_first = False  # collab: now wait to take it back
             self._go("released_wait", t)
-
-
-def retarget_config() -> RetargetConfig:
-    """The finger synergy configuration used by the virtual participant."""
-    return RetargetConfig()
-
-
-__all__ = [
-    "GRASP_IN_PALM",
-    "HAND_GRIP_ON_BAR",
-    "ParticipantParams",
-    "Q_WORLD_PALM",
-    "R_WORLD_PALM",
-    "VARIANTS",
-    "VirtualParticipant",
-    "WorldView",
-    "palm_for_bar_point",
-    "field",
-    "math",
-]
