@@ -37,7 +37,7 @@ Pacing: ``pace`` is wall seconds per simulated second: 0 runs as fast as possibl
 
 Simulated studies (:func:`simulate_study`) create the participants ``P01 .. PNN`` in the parent
 (index = creation order, deterministic), then run whole participants in worker processes
-(``ProcessPoolExecutor``, spawn start method); the parent draws a progress bar from the answers
+(``ProcessPoolExecutor``; see :func:`start_method_for`); the parent draws a progress bar from the answers
 files on disk. The result is a study folder that export and analysis read like a real one.
 """
 
@@ -48,6 +48,7 @@ import json
 import math
 import multiprocessing
 import sys
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -73,6 +74,7 @@ ANSWER_STREAM = 0x616E7377
 DEFAULT_EFFECT = 1.0
 
 Clock = Callable[[], float]
+StartMethod = Literal["spawn", "forkserver", "fork"]
 
 
 # -- seeds and the virtual person -------------------------------------------------------------------
@@ -460,6 +462,19 @@ class ProgressBar:
             self.stream.flush()
 
 
+def start_method_for() -> StartMethod:
+    """``fork`` where it is available and this process runs a single thread (the CLI), else ``spawn``.
+
+    A forked worker reuses the modules this process already imported (MuJoCo, Pinocchio, numba:
+    ~1 s of CPU per worker saved), but forking a process with other threads can copy a lock
+    another thread holds; spawn starts clean interpreters and is safe anywhere. Participant locks
+    are never held across the fork: the parent closes every participant before the pool starts.
+    """
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
 def simulate_study(
     study_dir: str | Path,
     n_participants: int,
@@ -471,7 +486,7 @@ def simulate_study(
     pace: float = 0.0,
     cfg: HandoverConfig | None = None,
     progress: IO[str] | None = sys.stderr,
-    start_method: Literal["spawn", "forkserver", "fork"] = "spawn",
+    start_method: StartMethod | None = None,
 ) -> SimulationReport:
     """The whole protocol headless: ``n_participants`` virtual participants ``P01..``, every round.
 
@@ -479,7 +494,8 @@ def simulate_study(
     processes each run whole participants (``jobs = 1`` runs them in this process). ``effect``:
     rigid minus compliant effect of the response model (scale points); ``seed`` replaces the study's
     base seed; ``pace``: wall s per sim s (0 = as fast as possible). The progress bar (on
-    ``progress``; None = none) counts answered rounds on disk.
+    ``progress``; None = none) counts answered rounds on disk. ``start_method``: of the worker
+    processes, default :func:`start_method_for`.
     """
     if n_participants < 1:
         raise ValueError(f"participants: expected at least 1, got {n_participants}")
@@ -513,7 +529,7 @@ def simulate_study(
                 {"round": r.round_index, "attempt": r.attempt, "success": r.outcome["success"]} for r in reps
             ]
     else:
-        ctx = multiprocessing.get_context(start_method)
+        ctx = multiprocessing.get_context(start_method or start_method_for())
         with cf.ProcessPoolExecutor(max_workers=min(jobs, n_participants), mp_context=ctx) as pool:
             futures = {
                 pool.submit(_participant_job, str(study_dir), config.to_dict(), pid, effect, pace, cfg): pid

@@ -9,7 +9,8 @@
    from the same initial state for the same number of physics steps (goal <= 1.5x), its real-time
    factor (goal >= 30x), and the same replay with the MCAP recorder on (as every study round).
 
-Best of three runs for the in-process numbers; measured, never asserted.
+Best of three interleaved runs for the in-process numbers, of two alternated runs for the
+simulated studies; measured, never asserted.
 """
 
 from __future__ import annotations
@@ -41,12 +42,13 @@ seed = 5
 """
 TRACK = "r2h-take"
 REPEATS = 3
+SIMULATE_REPEATS = 2
 
 
-def _simulate(tmp: Path, jobs: int) -> float:
-    """Wall time (s) of one ``handover simulate-study`` process, 2 participants."""
+def _simulate(tmp: Path, jobs: int, run: int) -> float:
+    """Wall time (s) of one ``handover simulate-study`` process, 2 participants, into a new folder."""
     cmd = [sys.executable, "-m", "app.cli", "simulate-study", "--participants", "2"]
-    cmd += ["--out", str(tmp / f"jobs{jobs}"), "--jobs", str(jobs), "--study", str(tmp / "study.toml")]
+    cmd += ["--out", str(tmp / f"jobs{jobs}-{run}"), "--jobs", str(jobs), "--study", str(tmp / "study.toml")]
     t0 = time.perf_counter()
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     return time.perf_counter() - t0
@@ -56,8 +58,10 @@ def _simulate_rows() -> list[Row]:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         (tmp / "study.toml").write_text(STUDY_TOML)
-        t1 = _simulate(tmp, 1)
-        t2 = _simulate(tmp, 2)
+        t1 = t2 = float("inf")
+        for i in range(SIMULATE_REPEATS):  # alternated, best of each
+            t1 = min(t1, _simulate(tmp, 1, i))
+            t2 = min(t2, _simulate(tmp, 2, i))
     return [
         Row("simulate", "simulate-study 2 participants x 2 rounds, --jobs 1", t1, "s"),
         Row(

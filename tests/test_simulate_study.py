@@ -11,12 +11,14 @@ import contextlib
 import csv
 import io
 import json
+import threading
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
 
 from app.cli import main
+from app.study_runner import simulate_study, start_method_for
 from study.config import DEFAULT_STUDY
 
 STUDY_TOML = """
@@ -139,8 +141,24 @@ def test_export_reads_it_and_a_rerun_resumes_with_nothing_left(
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
         assert main(["simulate-study", "--participants", "2", "--out", str(out_dir)]) == 0
     assert "4 rounds run" not in out.getvalue() and "0 rounds run" in out.getvalue()
+    # the same through spawned workers (the fixture's run forked them when pytest had one thread)
+    rep = simulate_study(out_dir, 2, jobs=2, start_method="spawn", progress=None)
+    assert rep.rounds_run == 0 and rep.rounds_total == 4 and set(rep.per_participant) == {"P01", "P02"}
     assert {p: p.read_bytes() for p in out_dir.rglob("*") if p.is_file()} == before  # nothing rewritten
     assert DEFAULT_STUDY.name != out_dir.name  # the folder's own design was used, not the default
+
+
+def test_workers_fork_only_from_a_single_threaded_process() -> None:
+    stop = threading.Event()
+    worker = threading.Thread(target=stop.wait)
+    worker.start()
+    try:
+        assert start_method_for() == "spawn"
+    finally:
+        stop.set()
+        worker.join()
+    if threading.active_count() == 1:
+        assert start_method_for() == "fork"
 
 
 def test_analysis_reads_the_simulated_study(study: tuple[Path, str, str], tmp_path: Path) -> None:
