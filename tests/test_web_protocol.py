@@ -51,7 +51,7 @@ def test_before_the_code_only_the_entry_form(app: WebApp) -> None:
         assert not any(n.startswith("/world") for n in c.scene)
         c.set_gui(c.find_gui(label="Participant code"), "NOPE")  # type: ignore[arg-type]
         c.click(c.find_gui(label="Start", type_="GuiButtonMessage"))  # type: ignore[arg-type]
-        assert c.wait(lambda: "not valid" in c.texts())
+        assert c.wait(lambda: "not valid" in c.texts()), (c.texts(), list(app.manager.notices))
         assert app.manager.sessions() == []
         assert any("NOPE" in text for _w, _lvl, text in app.manager.notices)
     finally:

@@ -71,8 +71,8 @@ class DashboardView:
         gui, app = self.client.gui, self.app
         cam = self.client.camera
         cam.up_direction = (0.0, 0.0, 1.0)
-        cam.position = (0.35, -2.0, 0.75)
-        cam.look_at = (-0.55, 0.0, 0.0)
+        cam.position = (-0.3, -0.85, 0.72)
+        cam.look_at = (-0.2, 0.0, -0.05)
         gui.add_markdown(
             f"## Experimenter dashboard\nStudy **{app.manager.study.name}**: "
             f"{app.manager.study.n_rounds} rounds per participant. Participants open "
@@ -137,6 +137,8 @@ class DashboardView:
         self.app.manager.notice(f"{s.id}: {kind.replace('_', ' ')} requested ({reason})")
 
     def _on_select(self, event: Any) -> None:
+        if event.client_id is None:
+            return  # the dashboard itself changed the value (self.selected is already set)
         if not self.app.authorized(event, "select session"):
             return
         self.selected = self.app.manager.get(self._select.value)
@@ -192,8 +194,8 @@ class DashboardView:
             set_value(self._select, codes[-1])
             self.selected = sessions[-1]
         rows = [
-            "| code | round | task | behaviour | phase / state | failures | marked | client | late p99 |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| code | round | task | behaviour | state | fails | client | p99 |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for s in sessions:
             st = s.status
@@ -203,8 +205,9 @@ class DashboardView:
                 state += " (paused)"
             rows.append(
                 f"| `{s.id}` | {k} | {s.task or '-'} | {s.behaviour or '-'} | {_md_escape(state)} | "
-                f"{st.get('failed_attempts', 0) if s.phase == 'round' else s.failed_attempts} | "
-                f"{s.marked_failures} | {'yes' if s.attached else 'no'} | {_p99_ms(s.lateness_s()):.2f} ms |"
+                f"{st.get('failed_attempts', 0) if s.phase == 'round' else s.failed_attempts}"
+                f"{f'+{s.marked_failures}' if s.marked_failures else ''} | {'yes' if s.attached else 'no'} | "
+                f"{_p99_ms(s.lateness_s()):.1f} ms |"
             )
         self._sessions_md.content = "\n".join(rows) if sessions else "No session yet."
         sel = self.selected

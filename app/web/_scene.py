@@ -30,13 +30,23 @@ from app.transforms import F64
 if TYPE_CHECKING:
     import viser
 
-__all__ = ["Batch", "GeomTable", "SceneStream", "Snapshot", "quat_mul_rows", "snapshot_of"]
+__all__ = [
+    "Batch",
+    "GeomTable",
+    "SceneStream",
+    "Snapshot",
+    "configure_lighting",
+    "quat_mul_rows",
+    "snapshot_of",
+]
 
 #: Opacity of the hand's meshes while the hand is not tracked (1 = opaque).
 UNTRACKED_HAND_OPACITY = 0.3
 #: Half-size (m) used for MuJoCo's infinite planes (size 0).
 _INFINITE_PLANE_HALF_M = 10.0
 _PLANE_THICKNESS_M = 0.001
+#: Pose changes below this (m, and quaternion components) are not sent (sub-micrometre jitter).
+POSE_EPS = 1e-6
 
 
 def quat_mul_rows(a: F64, b: F64) -> F64:
@@ -284,6 +294,11 @@ def snapshot_of(
 # ---- one client's scene -----------------------------------------------------------------------------
 
 
+def _close(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.max(np.abs(a - b)) < POSE_EPS)
+
+
+
 class SceneStream:
     """One client scene's copy of a session's world (module docstring).
 
@@ -300,14 +315,16 @@ class SceneStream:
         self._last_seq = -1
         self._last_rgba: np.ndarray | None = None
         self._hand_tracked = True
+        self._last_pose: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.updates_sent = 0
 
     def build(self, snap: Snapshot | None) -> None:
         """Create every batch in the client scene (meshes travel once)."""
-        for b in self.table.batches:
+        for i, b in enumerate(self.table.batches):
             pos, wxyz = b.positions, b.wxyzs
             if b.rows is not None and snap is not None:
                 pos, wxyz = snap.p_world_geom[b.rows], snap.q_world_geom[b.rows]
+                self._last_pose[i] = (pos, wxyz)
             colours = self._colours(b, snap)
             h = self.scene.add_batched_meshes_simple(
                 f"{self.root}/{b.name}",
@@ -343,28 +360,45 @@ class SceneStream:
                 h.opacity = opacity
 
     def push(self, snap: Snapshot | None) -> bool:
-        """Send what changed since the last push (poses, colours, hand fade); False when nothing did."""
+        """Send what changed since the last push (poses, colours, hand fade); False when nothing did.
+
+        A batch whose poses moved less than ``POSE_EPS`` (m, and quaternion components) since it was
+        last sent is skipped: each property set costs tens of microseconds of viser's Python.
+        """
         if snap is None or snap.seq == self._last_seq or not self._handles:
             return False
         self._last_seq = snap.seq
-        for b, h in zip(self.table.batches, self._handles, strict=True):
-            if b.rows is not None:
-                h.batched_positions = snap.p_world_geom[b.rows]
-                h.batched_wxyzs = snap.q_world_geom[b.rows]
+        sent = False
+        for i, (b, h) in enumerate(zip(self.table.batches, self._handles, strict=True)):
+            if b.rows is None:
+                continue
+            p = snap.p_world_geom[b.rows]
+            q = snap.q_world_geom[b.rows]
+            last = self._last_pose.get(i)
+            if last is not None and _close(last[0], p) and _close(last[1], q):
+                continue
+            h.batched_positions = p
+            h.batched_wxyzs = q
+            self._last_pose[i] = (p, q)
+            sent = True
         if self._last_rgba is None or not np.array_equal(snap.rgba, self._last_rgba):
             for b, h in zip(self.table.batches, self._handles, strict=True):
                 h.batched_colors = self._colours(b, snap)[:, :3]
             self._last_rgba = snap.rgba.copy()
+            sent = True
         if snap.hand_tracked != self._hand_tracked:
             self._set_hand_opacity(None if snap.hand_tracked else UNTRACKED_HAND_OPACITY)
             self._hand_tracked = snap.hand_tracked
-        self.updates_sent += 1
-        return True
+            sent = True
+        if sent:
+            self.updates_sent += 1
+        return sent
 
     def reset(self) -> None:
         """Make the next push send poses and colours in full (the stream now shows another session)."""
         self._last_seq = -1
         self._last_rgba = None
+        self._last_pose.clear()
 
     def remove(self) -> None:
         """Remove this stream's nodes (the client stays connected)."""
@@ -372,3 +406,23 @@ class SceneStream:
             with contextlib.suppress(Exception):  # the client may be gone already
                 h.remove()
         self._handles.clear()
+
+
+def configure_lighting(scene: viser.SceneApi, m: mujoco.MjModel, environment_intensity: float = 0.15) -> None:
+    """The model's lights as viser point lights (``{light}`` nodes under ``/lights``), and a dimmed
+    environment map so that surfaces get some shading. Shared by every client of a server."""
+    scene.configure_default_lights(enabled=False, cast_shadow=False)
+    scene.configure_environment_map("studio", environment_intensity=environment_intensity)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    for i in range(m.nlight):
+        diffuse = np.asarray(m.light_diffuse[i], dtype=float)
+        colour = tuple(int(v) for v in np.clip(diffuse / max(float(diffuse.max()), 1e-9) * 255, 0, 255))
+        scene.add_light_point(
+            f"/lights/{m.light(i).name or i}",
+            color=(colour[0], colour[1], colour[2]),
+            intensity=float(diffuse.max()) * 1.1,
+            distance=0.0,
+            decay=1.0,
+            position=(float(d.light_xpos[i, 0]), float(d.light_xpos[i, 1]), float(d.light_xpos[i, 2])),
+        )

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import viser
@@ -25,7 +26,7 @@ from app.sim.world import World
 from app.web._activity import RoundFactory, default_round_factory
 from app.web._experimenter import ExperimenterApp
 from app.web._participant import EyeCamera, ParticipantApp
-from app.web._scene import GeomTable
+from app.web._scene import GeomTable, configure_lighting
 from app.web._session import SessionConfig, SessionManager
 from study.config import DEFAULT_STUDY, StudyConfig
 from study.store import DEFAULT_ROOT, StudyStore
@@ -180,10 +181,18 @@ def serve(
 
     p_server = viser.ViserServer(host=host, port=port, label="Handover study", verbose=False)
     e_server = viser.ViserServer(host=host, port=experimenter_port, label="Experimenter", verbose=False)
-    for srv in (p_server, e_server):
+    widths: tuple[tuple[viser.ViserServer, Literal["medium", "large"]], ...] = (
+        (p_server, "medium"),
+        (e_server, "large"),
+    )
+    for srv, width in widths:
         srv.gui.configure_theme(
-            control_width="large", show_logo=False, show_share_button=False, brand_color=(34, 110, 190)
+            control_width=width,
+            show_logo=False,
+            show_share_button=False,
+            brand_color=(34, 110, 190),
         )
+        configure_lighting(srv.scene, model)
     p_port, e_port = p_server.get_port(), e_server.get_port()
     p_url, e_url = f"http://{host}:{p_port}", f"http://{host}:{e_port}"
     participants = ParticipantApp(p_server, manager, table, eye, Path(track_dir) if track_dir else None)

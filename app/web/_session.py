@@ -112,6 +112,8 @@ class SessionConfig:
     plot_points: int = 600
     lateness_points: int = 8192
     scene: SceneConfig = SceneConfig()
+    #: Where the hand starts (m, world): in front of the participant's right shoulder, below the eye.
+    p_world_hand_start: tuple[float, float, float] = (0.30, 0.10, 0.0)
 
     def __post_init__(self) -> None:
         steps = self.control_dt_s / self.scene.physics_dt_s
@@ -246,7 +248,7 @@ class Session:
         self._clock = clock
         self._sleep = sleep
         self.commands: queue.Queue[Command] = queue.Queue()
-        self.gizmo = GizmoSource(side=cfg.scene.hand_side or "right")
+        self.gizmo = GizmoSource(side=cfg.scene.hand_side or "right", p_world_palm=cfg.p_world_hand_start)
         self.feed = HandFeed(self.gizmo, "gizmo")
         self.events: collections.deque[Event] = collections.deque(maxlen=500)
         self.plots = _Series(cfg.plot_points, 2)  # t_s, gripper error (m), interaction force (N)

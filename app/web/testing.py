@@ -361,8 +361,10 @@ def small_study(name: str = "webtest", practice_s: float = 0.5) -> Any:
 def enter_code(client: ProtocolClient, code: str, timeout_s: float = 10.0) -> bool:
     """Type ``code`` into the entry form and press Start; True once the first-person scene arrives."""
     if not client.wait(
-        lambda: client.find_gui(label="Participant code") is not None
-        and client.find_gui(label="Start", type_="GuiButtonMessage") is not None,
+        lambda: (
+            client.find_gui(label="Participant code") is not None
+            and client.find_gui(label="Start", type_="GuiButtonMessage") is not None
+        ),
         timeout_s,
     ):
         return False
