@@ -59,14 +59,14 @@ def _field(page, label: str):  # type: ignore[no-untyped-def]
 
 
 def _shoot(page, name: str) -> None:  # type: ignore[no-untyped-def]
-    """Full size, notifications closed, a moment to render, a screenshot, then small again.
+    """Notifications closed, full size, a moment to render, a screenshot, then small again.
 
     Between screenshots the page runs at 480x270: SwiftShader renders every frame on the CPU, and
-    at full size a frame takes long enough on two cores to hold up every click for seconds."""
-    page.set_viewport_size(FULL)
+    input events wait for frames."""
     for button in page.locator(".mantine-Notification-closeButton").all():
         button.click(force=True)
-    page.wait_for_timeout(2500)
+    page.set_viewport_size(FULL)
+    page.wait_for_timeout(1500)
     page.screenshot(path=str(SHOTS / name))
     page.set_viewport_size(SMALL)
 
@@ -97,7 +97,7 @@ def test_participant_page_and_dashboard_in_chromium(app: WebApp) -> None:
             page.get_by_text("Please enter the participant code").wait_for(timeout=15000)
             _field(page, "Participant code").fill("P01")
             page.wait_for_timeout(300)
-            page.get_by_role("button", name="Start", exact=True).click(force=True)  # a viser button reaches Python
+            page.get_by_role("button", name="Start", exact=True).click(force=True)  # reaches Python
             page.get_by_text("Practice time left").wait_for(timeout=15000)
             assert page.locator("canvas").count() >= 1
             s = app.manager.get("P01")

@@ -298,7 +298,6 @@ def _close(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(np.max(np.abs(a - b)) < POSE_EPS)
 
 
-
 class SceneStream:
     """One client scene's copy of a session's world (module docstring).
 
@@ -408,11 +407,19 @@ class SceneStream:
         self._handles.clear()
 
 
-def configure_lighting(scene: viser.SceneApi, m: mujoco.MjModel, environment_intensity: float = 0.15) -> None:
-    """The model's lights as viser point lights (``{light}`` nodes under ``/lights``), and a dimmed
-    environment map so that surfaces get some shading. Shared by every client of a server."""
+def configure_lighting(scene: viser.SceneApi, m: mujoco.MjModel, ambient: float = 1.2) -> None:
+    """The model's lights as viser point lights (``/lights/<name>``) plus a hemisphere light for the
+    ambient part. No environment map and no shadows: both cost a lot on software WebGL (measured in
+    headless Chromium: 18 fps with the map, 45 without, 2 with viser's shadowed default lights)."""
     scene.configure_default_lights(enabled=False, cast_shadow=False)
-    scene.configure_environment_map("studio", environment_intensity=environment_intensity)
+    scene.configure_environment_map(None)
+    scene.add_light_hemisphere(
+        "/lights/ambient",
+        sky_color=(255, 255, 255),
+        ground_color=(120, 120, 130),
+        intensity=ambient,
+        position=(0.0, 0.0, 1.0),  # sky along +z
+    )
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     for i in range(m.nlight):
@@ -421,7 +428,7 @@ def configure_lighting(scene: viser.SceneApi, m: mujoco.MjModel, environment_int
         scene.add_light_point(
             f"/lights/{m.light(i).name or i}",
             color=(colour[0], colour[1], colour[2]),
-            intensity=float(diffuse.max()) * 1.1,
+            intensity=float(diffuse.max()) * 1.5,
             distance=0.0,
             decay=1.0,
             position=(float(d.light_xpos[i, 0]), float(d.light_xpos[i, 1]), float(d.light_xpos[i, 2])),
