@@ -324,10 +324,18 @@ class Session:
     def join(self, timeout_s: float | None = None) -> None:
         self._thread.join(timeout_s)
 
-    def lateness_s(self) -> np.ndarray:
-        """Lateness (s) of the most recent ticks (up to ``cfg.lateness_points``)."""
-        n = min(self._n_ticks, len(self._lateness))
-        return self._lateness[:n].copy()
+    @property
+    def ticks(self) -> int:
+        """Ticks run so far (all activities)."""
+        return self._n_ticks
+
+    def lateness_s(self, last: int | None = None) -> np.ndarray:
+        """How late (s) each of the most recent ticks started, oldest first: the last ``last`` ticks,
+        or all that are kept (``cfg.lateness_points``)."""
+        n_total, cap = self._n_ticks, len(self._lateness)
+        n = min(n_total, cap) if last is None else min(last, n_total, cap)
+        idx = (np.arange(n_total - n, n_total)) % cap
+        return self._lateness[idx].copy()
 
     @property
     def dropped_lag_s(self) -> float:
