@@ -194,3 +194,71 @@ def test_session_limit_refuses_politely(tmp_path: Path) -> None:
         b.close()
     finally:
         web.stop()
+
+
+def test_signal_light_colour_reaches_the_participant(app: WebApp) -> None:
+    app.manager.create_participant("P01")
+    c = _client(app, "P01")
+    try:
+        s = app.manager.get("P01")
+        assert s is not None and wait_until(lambda: s.phase == "ready", 5)
+        sphere = next(b for b in app.manager.table.batches if b.name.startswith("sphere_moving"))
+        row = int(np.flatnonzero(sphere.geoms == s.world.signal_geom)[0])
+
+        def colours() -> list[np.ndarray]:
+            return [
+                np.asarray(u["batched_colors"], dtype=np.uint8).reshape(-1, 3)[row]
+                for _t, n, u in c.scene_updates
+                if n == f"/world/{sphere.name}" and "batched_colors" in u
+            ]
+
+        c.click(c.find_gui(label="Start round"))  # type: ignore[arg-type]
+        assert c.wait(lambda: any(col[1] > 200 and col[0] < 60 for col in colours()), 5)  # green: ready
+        assert wait_until(lambda: s.phase == "questionnaire", 5)
+        assert c.wait(lambda: np.all(colours()[-1] < 90), 5)  # and off again
+    finally:
+        c.close()
+
+
+def test_input_choice_track_file_and_fade_when_untracked(app: WebApp, tmp_path: Path) -> None:
+    from app.hand.frame import HandFrame, write_track
+
+    q = (0.0, 0.0, 0.7071067811865476, 0.7071067811865476)
+    frames = [
+        HandFrame(t, t < 0.3, "right", np.array([0.1, 0.1, 0.1]), np.array(q), np.zeros(11))
+        for t in (0.0, 0.3, 5.0)
+    ]
+    write_track(tmp_path / "lost.jsonl", frames)
+    app.manager.create_participant("P01")
+    c = _client(app, "P01")
+    try:
+        s = app.manager.get("P01")
+        assert s is not None and wait_until(lambda: s.phase == "practice", 5)
+        kind = c.find_gui(label="Input")
+        assert kind is not None
+        c.set_gui(kind, "Recorded track")
+        assert c.wait(lambda: c.gui[c.find_gui(label="Source")]["value"] == "lost.jsonl")  # type: ignore[index]
+        c.click(c.find_gui(label="Use this input"))  # type: ignore[arg-type]
+        assert wait_until(lambda: s.feed.label == "track lost.jsonl", 5)
+        hand = [f"/world/{b.name}" for b in app.manager.table.batches if b.hand]
+
+        def faded() -> bool:
+            return all(c.scene[n]["props"].get("opacity") == pytest.approx(0.3) for n in hand)
+
+        assert c.wait(faded, 5)  # the recording lost the hand: the hand is drawn faded
+        assert "Using: track lost.jsonl" in c.texts()
+        # a file outside the tracks folder, and a device that is not on this machine, are refused
+        c.set_gui(c.find_gui(label="Source"), "../../etc/passwd")  # type: ignore[arg-type]
+        c.click(c.find_gui(label="Use this input"))  # type: ignore[arg-type]
+        assert c.wait(lambda: "not a file in the tracks folder" in c.texts())
+        c.set_gui(kind, "Leap Motion (live)")
+        c.set_gui(c.find_gui(label="Source"), "ws://192.0.2.1:6437/v6.json")  # type: ignore[arg-type]
+        c.click(c.find_gui(label="Use this input"))  # type: ignore[arg-type]
+        assert c.wait(lambda: "Could not use this input" in c.texts())
+        assert s.feed.label == "track lost.jsonl" and s.live
+        # back to the gizmo: tracked again
+        c.set_gui(kind, "Mouse gizmo")
+        c.click(c.find_gui(label="Use this input"))  # type: ignore[arg-type]
+        assert c.wait(lambda: all(c.scene[n]["props"].get("opacity") is None for n in hand), 5)
+    finally:
+        c.close()

@@ -218,3 +218,47 @@ def test_a_failing_round_fails_only_its_session(setup: tuple[WebApp, dict[str, s
     assert wait_until(lambda: sa2.phase == "ready" and sa2.round_index == 0, 5)
     a2.close()
     b.close()
+
+
+def test_a_restarted_server_resumes_at_the_next_round_without_practice(tmp_path: Path) -> None:
+    kind = {"duration": "0.3"}
+
+    def start() -> WebApp:
+        return serve(
+            small_study(practice_s=30.0),
+            port=0,
+            experimenter_port=0,
+            data_root=tmp_path / "studies",
+            make_round=_factory(kind),
+            track_dir=None,
+            block=False,
+            verbose=False,
+        )
+
+    app = start()
+    try:
+        app.manager.create_participant("P01")
+        c = ProtocolClient(app.participant_url)
+        assert enter_code(c, "P01")
+        s = app.manager.get("P01")
+        assert s is not None and wait_until(lambda: s.phase == "practice", 5)
+        c.click(c.find_gui(label="Start round"))  # type: ignore[arg-type]  # hidden, and refused: practising
+        assert wait_until(lambda: any("start round refused" in e.text for e in s.events), 3)
+        s.submit(Command("start_round", "experimenter"))  # skips the practice and starts round 0
+        assert wait_until(lambda: s.phase == "questionnaire", 5)
+        assert c.wait(lambda: c.find_gui(label="Submit") is not None)
+        answer_questionnaire(c, {1: 3, 2: 3, 3: 3})
+        assert wait_until(lambda: s.phase == "ready" and s.round_index == 1, 5)
+        c.close()
+    finally:
+        app.stop()
+    app = start()
+    try:
+        c = ProtocolClient(app.participant_url)
+        assert enter_code(c, "P01")
+        s = app.manager.get("P01")
+        assert s is not None and wait_until(lambda: s.phase == "ready", 5)
+        assert s.round_index == 1 and not any("practice started" in e.text for e in s.events)
+        c.close()
+    finally:
+        app.stop()

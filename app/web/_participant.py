@@ -269,7 +269,8 @@ class ParticipantView:
         else:
             self._timer.visible = False
         self._start.visible = phase == "ready"
-        force = float(st.get("contact_force_n", 0.0) or 0.0)
+        live = phase in ("practice", "ready", "round")
+        force = float(st.get("contact_force_n", 0.0) or 0.0) if live else 0.0
         if not math.isfinite(force):
             force = 0.0
         level = min(100.0, max(0.0, 100.0 * force / FORCE_FULL_SCALE_N))

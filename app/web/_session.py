@@ -373,9 +373,9 @@ class Session:
     def _main(self) -> None:
         p = self.participant
         k = p.next_round()
-        if k == 0 and not p.attempts(0) and self.cfg.practice_s > 0:
-            self._practice()
         start_now = False
+        if k == 0 and not p.attempts(0) and self.cfg.practice_s > 0:
+            start_now = self._practice()
         while k is not None:
             if not start_now:
                 self._wait_ready(k)
@@ -402,7 +402,8 @@ class Session:
             )
         return w
 
-    def _practice(self) -> None:
+    def _practice(self) -> bool:
+        """Run the practice; True when the experimenter asked to start round 0 right away."""
         act = PracticeActivity(
             self.world, self.cfg.practice_s, self.cfg.control_dt_s, p_world_bar=np.zeros(3)
         )
@@ -413,6 +414,9 @@ class Session:
         if skipped:
             act.abort("skipped by the experimenter")
         self.log(f"practice finished after {act.t_s:.1f} s" + (" (skipped)" if skipped else ""))
+        start = self._start_requested
+        self._start_requested = False
+        return start
 
     def _wait_ready(self, k: int) -> None:
         self._start_requested = False
@@ -598,7 +602,7 @@ class Session:
                 self.log(f"skip practice refused: not in the practice ({phase})", "warning")
             return
         if cmd.kind == "start_round":
-            if phase in ("ready", "practice"):
+            if phase == "ready" or (phase == "practice" and who != "participant"):
                 self._start_requested = True
                 self.log(f"round start requested by the {who}")
             else:

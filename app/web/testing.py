@@ -295,6 +295,11 @@ class PlaceholderRound:
         self.ticks = 0
 
     def tick(self, hand: HandFrame | None) -> None:
+        """The free-hand scene; the signal light is on ("ready") through the middle of the round."""
+        frac = self._inner.t_s / max(self._inner.practice_s, 1e-9)
+        want = "ready" if 0.3 <= frac < 0.7 and self._aborted is None else None
+        if self.world.signal != want:
+            self.world.set_signal(want)
         self._inner.tick(hand)
         self.ticks += 1
 
