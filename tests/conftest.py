@@ -1,0 +1,178 @@
+"""Shared helpers for the browser end-to-end tests (``tests/test_e2e_*.py``).
+
+``chromium`` launches Debian's headless Chromium through Playwright (never ``playwright install``)
+and closes it after the test; ``BrowserKit`` holds the page helpers the e2e tests share: viser's
+form fields, the questionnaire's Mantine selects, screenshots, and a real mouse drag on viser's
+transform gizmo (drei's PivotControls) computed from the camera the browser reports to the server.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+SHOTS = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+#: Between interactions pages run small: SwiftShader renders every frame on the CPU (2 cores here).
+TINY = {"width": 320, "height": 180}
+SMALL = {"width": 480, "height": 270}
+DRAG = {"width": 960, "height": 540}  # the gizmo must not sit under the control panel
+SHOT = {"width": 1280, "height": 720}
+#: drei PivotControls: an axis arrow spans 0..scale along its axis; grab it at this fraction.
+_ARROW_GRAB = 0.7
+
+needs_chromium = pytest.mark.skipif(
+    not CHROMIUM.exists(),
+    reason="Debian chromium is not installed at /usr/bin/chromium (apt-get install chromium)",
+)
+
+
+def free_port() -> int:
+    """A TCP port that was free on 127.0.0.1 a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def chromium() -> Iterator[Any]:
+    """A headless Chromium (Playwright Browser), closed after the test."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+class BrowserKit:
+    """Page helpers (module docstring). Methods take the Playwright page they act on."""
+
+    @staticmethod
+    def field(page: Any, label: str) -> Any:
+        """The input next to a viser label (viser's <label for> does not point at mantine's input id)."""
+        row = page.locator("div.mantine-Flex-root", has=page.locator(f"label:text-is('{label}')"))
+        return row.locator("input").first
+
+    @classmethod
+    def fill_and_press(cls, page: Any, label: str, value: str, button: str) -> None:
+        """Type ``value`` into the field ``label``, then press the button ``button``."""
+        cls.field(page, label).fill(value)
+        page.wait_for_timeout(300)  # the text reaches Python before the click does
+        page.get_by_role("button", name=button, exact=True).click(force=True)
+
+    @classmethod
+    def enter_code(cls, page: Any, url: str, code: str) -> None:
+        page.goto(url)
+        page.get_by_text("Please enter the participant code").wait_for(timeout=20000)
+        cls.fill_and_press(page, "Participant code", code, "Start")
+
+    @classmethod
+    def log_in(cls, page: Any, url: str, token: str) -> None:
+        page.goto(url)
+        page.get_by_text("Enter the token").wait_for(timeout=20000)
+        cls.fill_and_press(page, "Token", token, "Log in")
+        page.get_by_role("button", name="Skip practice").wait_for(timeout=20000)
+
+    @classmethod
+    def answer(cls, page: Any, values: dict[int, int]) -> None:
+        """Rate statement i with values[i] in the open questionnaire modal, then press Submit."""
+        page.get_by_text("The robot contributed").wait_for(timeout=30000)
+        for i, v in values.items():
+            cls.field(page, f"Rating {i}").click(force=True)
+            page.get_by_role("option", name=f"{v} \u2013", exact=False).first.click(force=True)
+        page.wait_for_timeout(300)
+        page.get_by_role("button", name="Submit").click(force=True)
+
+    @staticmethod
+    def shoot(
+        page: Any,
+        name: str,
+        back_to: dict[str, int] = TINY,
+        settle_ms: int = 2500,
+        size: dict[str, int] = SHOT,
+        scroll_to: str | None = None,
+    ) -> Path:
+        """Notifications closed, full size, a moment to render, a screenshot, then small again."""
+        for button in page.locator(".mantine-Notification-closeButton").all():
+            button.click(force=True)
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        page.set_viewport_size(size)
+        page.wait_for_timeout(settle_ms)
+        if scroll_to is not None:  # e.g. a part of the control panel below the fold
+            page.get_by_text(scroll_to).first.scroll_into_view_if_needed()
+            page.wait_for_timeout(500)
+        path = SHOTS / name
+        page.screenshot(path=str(path))
+        page.set_viewport_size(back_to)
+        return path
+
+    # ---- the transform gizmo ----------------------------------------------------------------------
+    @staticmethod
+    def project(client: Any, page: Any, p_world: np.ndarray) -> tuple[float, float]:
+        """Page pixel of a world point, from the camera the browser last reported (viser: OpenCV axes)."""
+        from app.transforms import mat_from_quat
+
+        cam = client.camera
+        box = page.locator("canvas").first.bounding_box()
+        R = mat_from_quat(np.asarray(cam.wxyz, dtype=float))
+        pc = R.T @ (np.asarray(p_world, dtype=float) - np.asarray(cam.position, dtype=float))
+        f = 0.5 * cam.image_height / np.tan(0.5 * cam.fov)
+        u = 0.5 * cam.image_width + f * pc[0] / pc[2]
+        v = 0.5 * cam.image_height + f * pc[1] / pc[2]
+        return (
+            box["x"] + u * box["width"] / cam.image_width,
+            box["y"] + v * box["height"] / cam.image_height,
+        )
+
+    @classmethod
+    def drag_axis(
+        cls,
+        page: Any,
+        client: Any,
+        gizmo: Any,
+        scale: float,
+        axis: int,
+        world_index: int,
+        target: float,
+        tol_m: float = 0.003,
+        tries: int = 3,
+    ) -> np.ndarray:
+        """Drag the gizmo's local ``axis`` arrow with the mouse until world coordinate ``world_index``
+        of the palm is within ``tol_m`` of ``target`` (m). ``gizmo`` is the session's GizmoSource: what
+        the drag delivered to Python is read back there, and a corrective drag follows when needed.
+        Returns the palm position reached."""
+        from app.transforms import mat_from_quat
+
+        p = gizmo.current().p_world_palm
+        for _ in range(tries):
+            f = gizmo.current()
+            p = f.p_world_palm
+            if abs(p[world_index] - target) <= tol_m:
+                return p
+            d = mat_from_quat(f.q_world_palm)[:, axis]
+            delta = (target - p[world_index]) / d[world_index]
+            grab = p + _ARROW_GRAB * scale * d
+            x0, y0 = cls.project(client, page, grab)
+            x1, y1 = cls.project(client, page, grab + delta * d)
+            page.mouse.move(x0, y0)
+            page.mouse.down()
+            page.mouse.move(x1, y1, steps=5)
+            page.mouse.up()
+            page.wait_for_timeout(250)  # the drag's last (throttled) message is flushed at drag end
+        return gizmo.current().p_world_palm
