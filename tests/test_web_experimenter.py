@@ -107,7 +107,7 @@ def test_controls_reach_the_session_loop(app: WebApp, tmp_path: Path) -> None:
     s = app.manager.get("P07")
     assert s is not None
     assert wait_until(lambda: s.phase == "practice", 5)
-    assert e.wait(lambda: "| `P07` |" in e.texts())  # the sessions table, chosen automatically
+    assert e.wait(lambda: "**P07**: practice" in e.texts())  # the session, chosen automatically
 
     def click(label: str) -> None:
         e.click(e.find_gui(label=label))  # type: ignore[arg-type]
@@ -164,7 +164,7 @@ def test_refused_commands_are_logged(app: WebApp) -> None:
     s = app.manager.get("P01")
     assert s is not None
     try:
-        assert e.wait(lambda: "| `P01` |" in e.texts())
+        assert e.wait(lambda: "**P01**: practice" in e.texts())
         e.click(e.find_gui(label="Abort round"))  # type: ignore[arg-type]
         assert wait_until(lambda: any("abort round refused" in ev.text for ev in s.events), 3)
         assert s.phase == "practice" and s.alive

@@ -233,20 +233,21 @@ def test_input_choice_track_file_and_fade_when_untracked(app: WebApp, tmp_path: 
     c = _client(app, "P01")
     try:
         s = app.manager.get("P01")
-        assert s is not None and wait_until(lambda: s.phase == "practice", 5)
+        assert s is not None and wait_until(lambda: s.phase == "practice" and not s.paused, 5)
+        hand = [f"/world/{b.name}" for b in app.manager.table.batches if b.hand]
+        assert all(c.scene[n]["props"].get("opacity") is None for n in hand)  # the gizmo's hand: opaque
         kind = c.find_gui(label="Input")
         assert kind is not None
         c.set_gui(kind, "Recorded track")
         assert c.wait(lambda: c.gui[c.find_gui(label="Source")]["value"] == "lost.jsonl")  # type: ignore[index]
         c.click(c.find_gui(label="Use this input"))  # type: ignore[arg-type]
         assert wait_until(lambda: s.feed.label == "track lost.jsonl", 5)
-        hand = [f"/world/{b.name}" for b in app.manager.table.batches if b.hand]
 
         def faded() -> bool:
             return all(c.scene[n]["props"].get("opacity") == pytest.approx(0.3) for n in hand)
 
         assert c.wait(faded, 5)  # the recording lost the hand: the hand is drawn faded
-        assert "Using: track lost.jsonl" in c.texts()
+        assert c.wait(lambda: "Using: track lost.jsonl" in c.texts())
         # a file outside the tracks folder, and a device that is not on this machine, are refused
         c.set_gui(c.find_gui(label="Source"), "../../etc/passwd")  # type: ignore[arg-type]
         c.click(c.find_gui(label="Use this input"))  # type: ignore[arg-type]

@@ -282,7 +282,7 @@ class Session:
         self._thread = threading.Thread(target=self._run, name=f"session-{self.id}", daemon=True)
         # Built here (before any view exists) so that the first snapshot is there for every view.
         self.world = self._new_world()
-        self._publish(self.world, None)
+        self._publish(self.world, self.feed.frame(0.0))
 
     # ---- called from other threads --------------------------------------------------------------------
     def start(self) -> None:
@@ -353,16 +353,16 @@ class Session:
             self._main()
         except _Stop:
             self._close_open_attempt(self._ended_reason or "session ended")
-            self.phase = "ended"
             self.log(f"session ended: {self._ended_reason}")
+            self.phase = "ended"
         except Exception as exc:  # noqa: BLE001 - a session's failure must never reach another
             self.error = f"{type(exc).__name__}: {exc}"
-            self.phase = "failed"
             self.log(f"session failed: {self.error}\n{traceback.format_exc(limit=8)}", "error")
             try:
                 self._close_open_attempt(f"session failed: {self.error}")
             except Exception as exc2:  # noqa: BLE001
                 self.log(f"could not record the interrupted attempt: {exc2}", "error")
+            self.phase = "failed"  # last: whoever sees "failed" also finds the report and the outcome
         finally:
             for closer in (self.feed.close, self.gizmo.close, self.participant.close):
                 try:

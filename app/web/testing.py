@@ -380,7 +380,10 @@ def enter_code(client: ProtocolClient, code: str, timeout_s: float = 10.0) -> bo
     assert button is not None
     # The text update and the click travel in order on one websocket, so the click sees the code.
     client.click(button)
-    return client.wait(lambda: "/input/palm" in client.scene, timeout_s)
+    return client.wait(
+        lambda: "/input/palm" in client.scene and client.find_gui(label="Use this input") is not None,
+        timeout_s,
+    )
 
 
 def answer_questionnaire(client: ProtocolClient, values: dict[int, int], submit: bool = True) -> None:
