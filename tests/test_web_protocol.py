@@ -66,7 +66,10 @@ def test_connect_streams_every_batch_once_and_the_eye_camera(app: WebApp) -> Non
         assert c.wait(lambda: names <= set(c.scene))
         creations = [m["name"] for m in c.messages if m["type"] == "BatchedMeshesMessage"]
         assert sorted(creations) == sorted(names)  # created once, never re-sent
-        # the scene keeps coming: pose updates of the moving batches only
+        # then pose updates of the moving batches only, when they move
+        s = app.manager.get("P01")
+        assert s is not None and wait_until(lambda: s.phase == "practice" and not s.paused, 5)
+        c.move_transform("/input/palm", (0.2, 0.0, 0.05), s.gizmo.current().q_world_palm)
         assert c.wait(lambda: any(n.endswith("_moving_hand") for _t, n, _u in c.scene_updates))
         assert not any("_static" in n for _t, n, _u in c.scene_updates)
         eye = app.participants.eye

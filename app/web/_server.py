@@ -13,6 +13,7 @@ import secrets
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -163,6 +164,9 @@ def serve(
     """
     study = study or DEFAULT_STUDY
     _check_host(host)
+    # A client that closes between the worker's connected-check and its push makes viser warn that the
+    # update "will never be delivered": expected for a live stream, and nothing is lost.
+    warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection", category=UserWarning)
     if gil_switch_interval_s is not None:
         sys.setswitchinterval(gil_switch_interval_s)
     scene_cfg = scene or SceneConfig()

@@ -400,6 +400,9 @@ class Session:
             raise RuntimeError(
                 f"the session's model has {w.m.ngeom} geoms, the scene table {self.table.ngeom}"
             )
+        f = self.feed.frame(self._input_t)
+        if w.has_hand and f is not None and f.tracked:
+            w.set_hand_pose(f.p_world_palm, f.q_world_palm)  # where the participant holds it: no jump
         return w
 
     def _practice(self) -> bool:
@@ -583,7 +586,7 @@ class Session:
             self._ended_reason = reason
             if act is not None and phase == "round":
                 self._abort_reason = f"session ended: {reason}"
-                act.abort(self._abort_reason)
+                act.abort(f"session ended: {reason}")
                 self._record_after_abort(act)
             raise _Stop
         if cmd.kind == "set_input":
@@ -612,7 +615,7 @@ class Session:
             if phase == "round" and act is not None:
                 self._abort_reason = f"{'repeated' if cmd.kind == 'repeat_round' else 'aborted'}: {reason}"
                 self._repeat_requested = cmd.kind == "repeat_round"
-                act.abort(self._abort_reason)
+                act.abort(reason)
                 self.log(f"round {self.round_index} {self._abort_reason}")
             else:
                 self.log(f"{cmd.kind.replace('_', ' ')} refused: no round is running ({phase})", "warning")
