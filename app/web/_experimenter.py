@@ -70,9 +70,12 @@ class DashboardView:
     def build(self) -> None:
         gui, app = self.client.gui, self.app
         cam = self.client.camera
+        # inside the module near the starboard wall, above the scene: the robot, the bar and the hand
+        # all left of the control panel
+        cam.fov = np.radians(80.0)
         cam.up_direction = (0.0, 0.0, 1.0)
-        cam.position = (-0.3, -0.85, 0.72)
-        cam.look_at = (-0.2, 0.0, -0.05)
+        cam.position = (-0.75, -1.0, 0.85)
+        cam.look_at = (-0.3, 0.2, -0.15)
         gui.add_markdown(
             f"## Experimenter dashboard\nStudy **{app.manager.study.name}**: "
             f"{app.manager.study.n_rounds} rounds per participant. Participants open "
