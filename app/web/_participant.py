@@ -111,7 +111,6 @@ class ParticipantView:
         self._q_button: Any = None
         self._end_modal: Any = None
         self._choices: dict[str, Any] = {}
-        self._lock = threading.Lock()
 
     # ---- building ---------------------------------------------------------------------------------------
     def build(self) -> None:
@@ -127,6 +126,7 @@ class ParticipantView:
             wxyz=np.asarray(f.q_world_palm, dtype=float),
         )
         self._gizmo.on_update(self._on_gizmo)
+        self._gizmo.visible = s.feed.source is s.gizmo  # a reload while a recording or device drives
         self._title = gui.add_markdown("")
         self._instruction = gui.add_markdown("")
         self._timer = gui.add_markdown("", visible=False)
