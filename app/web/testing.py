@@ -407,7 +407,9 @@ def log_in(client: ProtocolClient, token: str, timeout_s: float = 10.0) -> bool:
     client.set_gui(client.find_gui(label="Token"), token)  # type: ignore[arg-type]
     client.click(client.find_gui(label="Log in"))  # type: ignore[arg-type]
     return client.wait(
-        lambda: client.find_gui(label="End session") is not None
-        and client.find_gui(label="Create participant") is not None,
+        lambda: (
+            client.find_gui(label="End session") is not None
+            and client.find_gui(label="Create participant") is not None
+        ),
         3.0,
     )
