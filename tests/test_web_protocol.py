@@ -123,6 +123,8 @@ def test_round_then_questionnaire_reaches_the_store(app: WebApp, tmp_path: Path)
         # all three are required: submitting two refuses, and nothing is stored
         answer_questionnaire(c, {1: 7, 2: 8})
         assert c.wait(lambda: "missing: 3" in c.texts())
+        r3 = c.find_gui(label="Rating 3")
+        assert r3 is not None and c.wait(lambda: c.gui[r3]["value"].startswith("Choose"))  # shown unchosen
         answers = tmp_path / "studies" / "webtest" / "P01" / "answers.jsonl"
         assert not answers.exists()
         answer_questionnaire(c, {3: 2})

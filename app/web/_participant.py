@@ -87,6 +87,20 @@ def _fmt_clock(seconds: float) -> str:
     return f"{s // 60}:{s % 60:02d}"
 
 
+def _show_unchosen(handle: Any) -> None:
+    """Make the page show "Choose..." on a rating the server holds as unchosen.
+
+    viser 1.1.1's page sends the inputs of one container (a modal) through one 50 ms throttle that
+    keeps only the latest message: a second rating changed within 50 ms of the first drops the first,
+    and the page then shows a value the server never received. The setter skips a value equal to the
+    server's, so this sets another option and back (two messages, in order; the callbacks ignore
+    server-side changes).
+    """
+    options = handle.options
+    set_value(handle, options[1])
+    set_value(handle, _CHOOSE)
+
+
 def _choice_labels(q: Any) -> tuple[str, ...]:
     sc = q.scale
     return tuple(f"{v} \u2013 {sc.label(v)}" if sc.label(v) else str(v) for v in sc.values)
@@ -220,6 +234,8 @@ class ParticipantView:
                 answers[st.id] = int(str(v).split(" ", 1)[0])
         if missing:
             self._q_err_md.content = f"Please rate every statement (missing: {', '.join(missing)})."
+            for num in missing:  # the page may show a choice the server never heard of: "Choose" again
+                _show_unchosen(self._choices[q.statements[int(num) - 1].id])
             return
         self._q_err_md.content = "Saving\u2026"
         self._q_button.disabled = True
