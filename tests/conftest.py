@@ -96,6 +96,9 @@ class BrowserKit:
         for i, v in values.items():
             cls.field(page, f"Rating {i}").click(force=True)
             page.get_by_role("option", name=f"{v} \u2013", exact=False).first.click(force=True)
+            # viser 1.1.1's client sends a modal's inputs through one 50 ms throttle that keeps only
+            # the latest message: a second rating within 50 ms would drop the first. A person is slower.
+            page.wait_for_timeout(150)
         page.wait_for_timeout(300)
         page.get_by_role("button", name="Submit").click(force=True)
 
