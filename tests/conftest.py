@@ -179,3 +179,18 @@ class BrowserKit:
             page.mouse.up()
             page.wait_for_timeout(250)  # the drag's last (throttled) message is flushed at drag end
         return gizmo.current().p_world_palm
+
+
+@pytest.fixture(scope="session")
+def fast_round_toml() -> str:
+    """A HandoverConfig TOML for short rounds (~9 s of sim time for h2r): the robot starts closer
+    and flies faster; used by the study-runner and simulate-study tests."""
+    return """
+retract_s = 1.5
+[poses]
+start = [-0.75, 0.0, -0.06]
+retract = [-0.6, -0.1, -0.06]
+[motion]
+v_max = 0.25
+a_max = 0.4
+"""

@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from app.cli import main
 from app.study_runner import simulate_study, start_method_for
 from study.config import DEFAULT_STUDY
+from study.recorder import CHANNELS as RECORDER_CHANNELS
 
 STUDY_TOML = """
 name = "ignored-the-folder-names-the-study"
@@ -30,17 +31,8 @@ scheme = "random"
 questionnaire = "handover.toml"
 seed = 31
 """
-# Shorter rounds (~9 s of sim time for h2r): the robot starts closer and flies faster.
-FAST_CONFIG_TOML = """
-retract_s = 1.5
-[poses]
-start = [-0.75, 0.0, -0.06]
-retract = [-0.6, -0.1, -0.06]
-[motion]
-v_max = 0.25
-a_max = 0.4
-"""
-CHANNELS = {"/meta", "/fsm", "/robot", "/object", "/hand", "/tf", "/controller"}
+# every standard channel but /answers (answers live in answers.jsonl only)
+CHANNELS = set(RECORDER_CHANNELS) - {"/answers"}
 CONTROL_DT_S = 0.01
 EFFECT = 8.0  # scale points: large enough that every rigid answer beats its compliant one
 
@@ -54,10 +46,10 @@ def read_mcap(path: Path) -> dict[str, list[tuple[float, dict]]]:
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str, str]:
+def study(tmp_path_factory: pytest.TempPathFactory, fast_round_toml: str) -> tuple[Path, str, str]:
     tmp = tmp_path_factory.mktemp("sim")
     (tmp / "study.toml").write_text(STUDY_TOML)
-    (tmp / "fast.toml").write_text(FAST_CONFIG_TOML)
+    (tmp / "fast.toml").write_text(fast_round_toml)
     out_dir = tmp / "simstudy"
     args = ["simulate-study", "--participants", "2", "--out", str(out_dir), "--jobs", "2"]
     args += ["--study", str(tmp / "study.toml"), "--config", str(tmp / "fast.toml"), "--effect", str(EFFECT)]

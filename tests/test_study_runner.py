@@ -25,6 +25,7 @@ from app.study_runner import (
     study_config_for,
 )
 from study.config import DEFAULT_STUDY
+from study.recorder import CHANNELS as RECORDER_CHANNELS
 from study.recorder import read_round
 
 STUDY_TOML = """
@@ -36,17 +37,8 @@ scheme = "blocked"
 questionnaire = "handover.toml"
 seed = 7
 """
-# Shorter rounds (~9 s of sim time for h2r): the robot starts closer and flies faster.
-FAST_CONFIG_TOML = """
-retract_s = 1.5
-[poses]
-start = [-0.75, 0.0, -0.06]
-retract = [-0.6, -0.1, -0.06]
-[motion]
-v_max = 0.25
-a_max = 0.4
-"""
-CHANNELS = {"/meta", "/fsm", "/robot", "/object", "/hand", "/tf", "/controller"}
+# every standard channel but /answers (answers live in answers.jsonl only)
+CHANNELS = set(RECORDER_CHANNELS) - {"/answers"}
 
 
 class FakeClock:
@@ -66,11 +58,11 @@ class FakeClock:
 
 
 @pytest.fixture
-def files(tmp_path: Path) -> tuple[Path, Path]:
+def files(tmp_path: Path, fast_round_toml: str) -> tuple[Path, Path]:
     study = tmp_path / "tiny.toml"
     study.write_text(STUDY_TOML)
     cfg = tmp_path / "fast.toml"
-    cfg.write_text(FAST_CONFIG_TOML)
+    cfg.write_text(fast_round_toml)
     return study, cfg
 
 
