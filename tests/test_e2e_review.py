@@ -177,7 +177,7 @@ def _masks(png: bytes) -> dict[str, np.ndarray]:
     return {
         "bar": PIXELS["bar"].mask(rgb),
         "hand": PIXELS["skin"].mask(rgb),
-        "robot": (h > 200) & (h < 250) & (s > 0.15) & (v > 0.12),
+        "robot": (h > 200) & (h < 250) & (s > 0.2) & (v > 0.12),  # the walls: s < 0.14
         "green": PIXELS["signal_ready"].mask(rgb),
     }
 

@@ -8,10 +8,13 @@ Every live or recorded frame's palm is clamped to the hand's workspace (``HAND_W
 reaches physics; a non-finite one counts as untracked.
 
 - :class:`FeedDriver`: a hand source. Live sources (the browser's gizmo, a Leap, webcam landmarks)
-  give their newest frame. A recording replays by the round's sim time from its first frame (no hand
-  before it, the last frame held after it), restarting with each round; outside rounds it loops on
-  the run's input clock. A gizmo is moved to each activity's start pose and grab, so that nothing of
-  one round's hand (a closed fist) carries over into the next.
+  give their newest frame; the gizmo's target is rate-limited (``GIZMO_MAX_SPEED_M_S``,
+  ``GIZMO_MAX_TURN_RAD_S``): a mouse drag can jump the target tens of cm between two page frames,
+  and the palm's stiff weld (20 ms) would then rush at metres a second into the floating bar and
+  knock it away; a hand moves no faster than a person reaching. A recording replays by the round's
+  sim time from its first frame (no hand before it, the last frame held after it), restarting with
+  each round; outside rounds it loops on the run's input clock. A gizmo is moved to each activity's
+  start pose and grab, so that nothing of one round's hand (a closed fist) carries over into the next.
 - :class:`VirtualDriver`: the reactive virtual participant (:mod:`app.handover.participant`), one per
   round, seeded with the round's seed; its parameters are drawn once per participant.
 """
@@ -26,7 +29,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from app.hand.frame import HandFrame, sample_track
-from app.hand.gizmo import GizmoSource
+from app.hand.gizmo import GizmoSource, slerp
 from app.hand.source import HandSource, LiveHandSource
 from app.handover.config import Task
 from app.handover.participant import (
@@ -80,6 +83,12 @@ class HandDriver(Protocol):
 
 _LO, _HI = (np.asarray(c, dtype=float) for c in HAND_WORKSPACE)
 
+#: Fastest the mouse-driven palm target moves (m/s, world) and turns (rad/s). A person's reach peaks
+#: near 1 m/s; measured on 12 drags that jump past the floating bar and back (tests/test_gizmo_rate.py's
+#: shape): unlimited, 8 knocked the bar away and 4 held; 1 m/s: 2 knocked, 9 held; 0.7 m/s: none, 11.
+GIZMO_MAX_SPEED_M_S = 0.7
+GIZMO_MAX_TURN_RAD_S = 3.0
+
 
 def _bounded(f: HandFrame | None) -> HandFrame | None:
     """The frame with its palm inside the hand's workspace (every input is bounded before physics)."""
@@ -108,6 +117,8 @@ class FeedDriver:
         self._offset = 0.0
         self._last_t = 0.0
         self._in_round = False
+        self._cmd: HandFrame | None = None  # the rate-limited gizmo target last given (see frame)
+        self._cmd_t = 0.0
         source.open()
         if not self.live:
             self._frames = list(source)
@@ -128,6 +139,7 @@ class FeedDriver:
             if ctx.kind == "practice":
                 return None  # the practice starts where the hand is
             g.reset(ctx.start.p_world_palm, ctx.start.q_world_palm, ctx.start.grab)
+            self._cmd = None  # the hand starts there (teleported), no travel
             return ctx.start
         if not self.live and ctx.kind == "round":
             self._offset, self._last_t, self._i = 0.0, 0.0, 0  # a recording restarts with the round
@@ -137,7 +149,8 @@ class FeedDriver:
 
     def frame(self, view: WorldView) -> HandFrame | None:
         if self.live:
-            return _bounded(self.source.latest())  # type: ignore[attr-defined]
+            f = _bounded(self.source.latest())  # type: ignore[attr-defined]
+            return self._rate_limited(f, view.t_s) if self.gizmo is not None else f
         if self._in_round:  # by the round's time, as recorded
             if view.t_s < self._t0:
                 return None
@@ -151,6 +164,30 @@ class FeedDriver:
             self._i = 0  # the loop wrapped around
         f, self._i = sample_track(self._frames, t, self._i)
         return _bounded(f)
+
+    def _rate_limited(self, f: HandFrame | None, t_s: float) -> HandFrame | None:
+        """The gizmo's frame with its palm moved from the last target given by at most the speed and
+        turn limits over the sim time since (s); a new activity's clock (t going back) starts afresh."""
+        if f is None or not f.tracked:
+            return f
+        prev, dt = self._cmd, t_s - self._cmd_t
+        self._cmd_t = t_s
+        if prev is None or dt < 0.0:
+            self._cmd = f
+            return f
+        p, q = f.p_world_palm, f.q_world_palm
+        step = p - prev.p_world_palm
+        dist, reach = float(np.linalg.norm(step)), GIZMO_MAX_SPEED_M_S * dt
+        if dist > reach:
+            p = prev.p_world_palm + step * (reach / dist)
+        d = min(1.0, abs(float(q @ prev.q_world_palm)))
+        angle, turn = 2.0 * math.acos(d), GIZMO_MAX_TURN_RAD_S * dt
+        if angle > turn:
+            q = slerp(prev.q_world_palm, q, turn / angle)
+        if p is not f.p_world_palm or q is not f.q_world_palm:
+            f = dataclasses.replace(f, p_world_palm=p, q_world_palm=q)
+        self._cmd = f
+        return f
 
     def info(self) -> dict[str, Any]:
         return {"source": self.label}
