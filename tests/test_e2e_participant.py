@@ -121,6 +121,8 @@ def test_a_first_time_participant_does_practice_and_every_task(
         print(
             f"{r.task}: green -> acted {acted if acted is None else round(acted, 1)} s", *r.notes, sep="\n  "
         )
+    if any(r.acted_at is None for r in rounds):
+        print("the person's whole log:", *me.log, sep="\n  ")
     assert grasps >= 3
     assert sorted(r.task for r in rounds) == sorted(TASKS)
     for r in rounds:  # the person saw the green light and acted on it in every round

@@ -47,6 +47,51 @@ def test_calibration_maps_the_open_hand_to_the_rest_point_and_spans_open_to_fist
     assert Calibration.from_json(json.loads(json.dumps(cal.as_json()))) == cal
 
 
+def _angle_deg(R: np.ndarray, Q: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ Q) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def test_calibration_turns_the_hand_held_up_into_the_hand_held_out() -> None:
+    """Held up to the camera the open hand is ~100 degrees from the simulated hand's ready pose (fingers
+    to the robot, thumb up); calibrated, it is that pose, and a turn of the real hand about a world axis
+    turns the simulated hand by as much about the same axis."""
+    from app.hand.pipeline import default_palm_rotation
+    from app.hand.retarget import retarget
+    from app.transforms import mat_from_quat
+
+    open_hand, fist, _ = _poses()
+    ready = default_palm_rotation("right")
+    plain = pipeline_for("camera", HandConfig(), "plain")
+    before = [mat_from_quat(plain.process(s).q_world_palm) for s in open_hand]
+    assert np.median([_angle_deg(R, ready) for R in before]) > 60.0
+    cal = calibrate(open_hand, fist)
+    cfg = apply_calibration(HandConfig(), cal)
+    turned = pipeline_for("camera", cfg, "calibrated")
+    after = [mat_from_quat(turned.process(s).q_world_palm) for s in open_hand]
+    assert np.median([_angle_deg(R, ready) for R in after]) < 15.0
+    # per frame (no filter): between two moments the simulated hand turns as the real one did, about
+    # the same world axes, and its knuckles stay on the real hand's knuckles
+    anchor = cfg.camera_anchor
+    obs = [anchor.observation(s.hands[0]) for s in (open_hand[0], fist[-1])]
+    raw = [retarget(o, "right", RetargetConfig()) for o in obs]
+    cooked = [retarget(o, "right", cfg.retarget) for o in obs]
+    assert all(r is not None for r in raw + cooked)
+    R0, R1 = (r.R_world_palm for r in raw)  # type: ignore[union-attr]
+    C0, C1 = (r.R_world_palm for r in cooked)  # type: ignore[union-attr]
+    assert _angle_deg(R1 @ R0.T, np.eye(3)) > 5.0  # the real hand did turn
+    np.testing.assert_allclose(C1 @ C0.T, R1 @ R0.T, atol=1e-9)
+    knuckle = np.array(RetargetConfig().knuckle_offset_palm)
+    for r, c in zip(raw, cooked, strict=True):
+        np.testing.assert_allclose(
+            c.p_world_palm + c.R_world_palm @ knuckle, r.p_world_palm + r.R_world_palm @ knuckle, atol=1e-9
+        )
+    assert Calibration.from_json(json.loads(json.dumps(cal.as_json()))) == cal
+    with pytest.raises(ValueError, match="palm_turn_wxyz"):
+        Calibration.from_json({**cal.as_json(), "palm_turn_wxyz": [2.0, 0.0, 0.0, 0.0]})
+    with pytest.raises(ValueError, match="palm_turn_wxyz"):
+        RetargetConfig(palm_turn_wxyz=(0.5, 0.0, 0.0, 0.0))
+
+
 def test_calibration_refuses_too_few_frames_or_no_fist() -> None:
     open_hand, fist, _ = _poses()
     with pytest.raises(CalibrationError, match="open hand"):

@@ -7,7 +7,13 @@ From the camera landmarks of the two poses (DeviceSamples in the camera frame, m
 - grab thresholds: the median finger curl of the open hand and of the fist (the iCub joints
   ``retarget`` makes of them, index/middle/pinky summed / 3, rad) become ``grab_curl_open_rad`` and
   ``grab_curl_closed_rad``, moved ``margin`` of the way towards each other so that this participant's
-  relaxed open hand reads 0 and a fist 1.
+  relaxed open hand reads 0 and a fist 1;
+- the hand's turn: the open hand's mean palm orientation (as mapped into the world) becomes the ready
+  pose of the simulated hand (``default_palm_rotation``: fingers towards the robot, thumb up, palm
+  to the side), a fixed turn in the palm frame (``RetargetConfig.palm_turn_wxyz``). A hand held up to
+  a webcam faces the camera, fingers up, which would be the iCub hand's palm pushed flat at the robot;
+  with the turn, that hand is the hand held out to take the bar, and turning the real hand turns the
+  simulated one about the same world axes.
 The scale stays the anchor's (monocular depth is approximate: ``app.hand.landmarks``).
 """
 
@@ -20,9 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from app.hand.observation import DeviceSample
-from app.hand.pipeline import HandConfig
+from app.hand.mapping import mirror_observation
+from app.hand.observation import DeviceSample, other_side
+from app.hand.pipeline import HandConfig, default_palm_rotation
 from app.hand.retarget import retarget
+from app.transforms import mat_from_quat, quat_from_mat
 
 __all__ = ["Calibration", "CalibrationError", "apply_calibration", "calibrate"]
 
@@ -36,13 +44,15 @@ class CalibrationError(ValueError):
 
 @dataclass(frozen=True)
 class Calibration:
-    """p_device_rest: camera frame, m. grab_curl_open_rad / grab_curl_closed_rad: rad (see module)."""
+    """p_device_rest: camera frame, m. grab_curl_open_rad / grab_curl_closed_rad: rad. palm_turn_wxyz:
+    unit quaternion in the palm frame (see module; identity in calibrations stored before it)."""
 
     p_device_rest: tuple[float, float, float]
     grab_curl_open_rad: float
     grab_curl_closed_rad: float
     frames_open: int
     frames_fist: int
+    palm_turn_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
     def as_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -56,29 +66,53 @@ class Calibration:
             p = tuple(float(v) for v in d["p_device_rest"])
             lo, hi = float(d["grab_curl_open_rad"]), float(d["grab_curl_closed_rad"])
             n_open, n_fist = int(d.get("frames_open", 0)), int(d.get("frames_fist", 0))
+            q = tuple(float(v) for v in d.get("palm_turn_wxyz", (1.0, 0.0, 0.0, 0.0)))
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"calibration: bad or missing field ({exc})") from None
         if len(p) != 3 or not all(np.isfinite(p)) or not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise ValueError(f"calibration: p_device_rest {p} or curls {lo}..{hi} out of range")
-        return Calibration((p[0], p[1], p[2]), lo, hi, n_open, n_fist)
+        if len(q) != 4 or not all(np.isfinite(q)) or abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:
+            raise ValueError(f"calibration: palm_turn_wxyz {q} is not a unit quaternion")
+        return Calibration((p[0], p[1], p[2]), lo, hi, n_open, n_fist, (q[0], q[1], q[2], q[3]))
 
 
-def _curls(samples: Sequence[DeviceSample], config: HandConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Palm positions (camera frame, m) and finger curls (rad) of the samples' first hand."""
+def _curls(
+    samples: Sequence[DeviceSample], config: HandConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Palm positions (camera frame, m), finger curls (rad) and untuned palm orientations (world, wxyz,
+    mirrored as the pipeline mirrors) of the samples' first hand."""
     anchor = config.camera_anchor
-    palms, curls = [], []
+    plain = dataclasses.replace(config.retarget, palm_turn_wxyz=(1.0, 0.0, 0.0, 0.0))
+    palms, curls, quats = [], [], []
     for s in samples:
         if not s.hands or s.hands[0].keypoints is None:
             continue
         h = s.hands[0]
         side = h.side or config.assume_side
         obs = anchor.observation(dataclasses.replace(h, side=side))
-        r = retarget(obs, obs.side or side, config.retarget)
+        side = obs.side or side
+        if config.mirror == "always" or (config.mirror == "auto" and side != config.sim_side):
+            obs = mirror_observation(obs, float(anchor.p_world_rest[1]))
+            side = other_side(side)
+        r = retarget(obs, side, plain)
         if r is None:
             continue
         palms.append(h.p_palm)
         curls.append(float(r.fingers[5:].sum()) / 3.0)
-    return np.array(palms, dtype=float).reshape(-1, 3), np.array(curls, dtype=float)
+        quats.append(quat_from_mat(r.R_world_palm))
+    return (
+        np.array(palms, dtype=float).reshape(-1, 3),
+        np.array(curls, dtype=float),
+        np.array(quats, dtype=float).reshape(-1, 4),
+    )
+
+
+def mean_rotation(quats: np.ndarray) -> np.ndarray:
+    """The mean of unit wxyz quaternions (n, 4) as a rotation matrix: the principal eigenvector of
+    sum q q^T (Markley et al. 2007), which ignores each quaternion's sign."""
+    w, v = np.linalg.eigh(quats.T @ quats)
+    q = v[:, int(np.argmax(w))]
+    return mat_from_quat(q / np.linalg.norm(q))
 
 
 def calibrate(
@@ -90,8 +124,8 @@ def calibrate(
     """The calibration of one participant and camera (module docstring); CalibrationError if the hand
     was not seen often enough in a pose, or the fist is not more curled than the open hand."""
     config = config or HandConfig()
-    p_open, c_open = _curls(open_hand, config)
-    _, c_fist = _curls(fist, config)
+    p_open, c_open, q_open = _curls(open_hand, config)
+    _, c_fist, _ = _curls(fist, config)
     if len(c_open) < MIN_FRAMES:
         raise CalibrationError("Your open hand was not seen well enough. Please try again.")
     if len(c_fist) < MIN_FRAMES:
@@ -103,17 +137,19 @@ def calibrate(
         )
     span = hi - lo
     p = np.median(p_open, axis=0)
+    turn = quat_from_mat(mean_rotation(q_open).T @ default_palm_rotation(config.sim_side))
     return Calibration(
         (float(p[0]), float(p[1]), float(p[2])),
         lo + margin * span,
         hi - margin * span,
         len(c_open),
         len(c_fist),
+        (float(turn[0]), float(turn[1]), float(turn[2]), float(turn[3])),
     )
 
 
 def apply_calibration(config: HandConfig, cal: Calibration) -> HandConfig:
-    """``config`` with the calibration's camera rest point and grab thresholds."""
+    """``config`` with the calibration's camera rest point, grab thresholds and palm turn."""
     return dataclasses.replace(
         config,
         camera_anchor=dataclasses.replace(config.camera_anchor, p_device_rest=cal.p_device_rest),
@@ -121,5 +157,6 @@ def apply_calibration(config: HandConfig, cal: Calibration) -> HandConfig:
             config.retarget,
             grab_curl_open_rad=cal.grab_curl_open_rad,
             grab_curl_closed_rad=cal.grab_curl_closed_rad,
+            palm_turn_wxyz=cal.palm_turn_wxyz,
         ),
     )

@@ -28,6 +28,7 @@ pinch strength, with both strengths estimated when the device does not report th
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,7 +38,7 @@ import numpy as np
 
 from app.hand.frame import ICUB_JOINTS, N_FINGER_JOINTS, Side
 from app.hand.observation import HandObservation
-from app.transforms import F64
+from app.transforms import F64, mat_from_quat
 
 __all__ = [
     "ICUB_LOWER",
@@ -98,6 +99,10 @@ class RetargetConfig:
     grab_curl_open_rad, grab_curl_closed_rad: with keypoints, the grab ramps from 0 to 1 as the mean
         curl of the iCub finger joints (index, middle, pinky: the sum of their joints / 3, rad) goes
         from the first to the second (a participant's calibration sets them, ``app.hand.calibration``).
+    palm_turn_wxyz: a fixed turn of the palm frame (unit wxyz quaternion, in the palm frame: the
+        iCub palm's rotation is R_measured @ R(turn)), with the iCub knuckles kept on the human ones.
+        Identity by default; a webcam calibration sets it so that the hand held up to the camera
+        becomes the hand held out ready to take the bar (``app.hand.calibration``).
     """
 
     knuckle_offset_palm: tuple[float, float, float] = (0.011, 0.0, 0.004)
@@ -117,6 +122,7 @@ class RetargetConfig:
     pinch_closed_m: float = 0.02
     grab_curl_open_rad: float = 0.3
     grab_curl_closed_rad: float = 3.0
+    palm_turn_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.orientation not in ("device", "keypoints"):
@@ -143,6 +149,11 @@ class RetargetConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"RetargetConfig.{name} must be a finite number >= 0, got {v!r}")
+        q = self.palm_turn_wxyz
+        ok = len(q) == 4 and all(isinstance(v, int | float) and math.isfinite(v) for v in q)
+        if not ok or abs(math.sqrt(sum(v * v for v in q)) - 1.0) > 1e-6:
+            raise ValueError(f"RetargetConfig.palm_turn_wxyz must be a unit wxyz quaternion, got {q!r}")
+        object.__setattr__(self, "palm_turn_wxyz", tuple(float(v) for v in q))  # hashable (a TOML list)
         if not (0.0 < self.sphere_closed_m < self.sphere_open_m):
             raise ValueError("RetargetConfig needs 0 < sphere_closed_m < sphere_open_m")
         if not (0.0 < self.pinch_closed_m < self.pinch_open_m):
@@ -319,6 +330,11 @@ def _estimate_pinch(tips: F64 | None, cfg: RetargetConfig) -> float:
     return _ramp(d, cfg.pinch_open_m, cfg.pinch_closed_m)
 
 
+@functools.lru_cache(maxsize=8)
+def _turn_matrix(q: tuple[float, float, float, float]) -> F64:
+    return mat_from_quat(np.asarray(q, dtype=np.float64))
+
+
 def retarget(obs: HandObservation, side: Side, cfg: RetargetConfig) -> Retargeted | None:
     """iCub targets for a world-frame observation of a ``side`` hand; None if no palm frame exists."""
     kp = obs.keypoints
@@ -331,6 +347,8 @@ def retarget(obs: HandObservation, side: Side, cfg: RetargetConfig) -> Retargete
         R = palm_frame_from_keypoints(kp, side)
     if R is None:
         return None
+    if cfg.palm_turn_wxyz != (1.0, 0.0, 0.0, 0.0):
+        R = R @ _turn_matrix(cfg.palm_turn_wxyz)
     sign = 1.0 if side == "right" else -1.0
     ox, oy, oz = cfg.knuckle_offset_palm
     offset = np.array([ox, sign * oy, oz])

@@ -203,7 +203,10 @@ class BrowserWebcam:
         self.calibration = cal
         with contextlib.suppress(queue.Full):
             self._queue.put_nowait({"__header__": {"calibration": cal.as_json()}})
-        done = "Calibrated: open your hand to let go, close it to hold"
+        done = (
+            "Calibrated: your hand held so is the hand held out to take the bar; "
+            "open it to let go, close it to hold"
+        )
         self.caption(done)
         report(done)
         self._notice(
