@@ -37,6 +37,12 @@ def test_calibration_maps_the_open_hand_to_the_rest_point_and_spans_open_to_fist
     p_open = np.median([s.hands[0].p_palm for s in open_hand], axis=0)
     np.testing.assert_allclose(cal.p_device_rest, p_open)
     np.testing.assert_allclose(cfg.camera_anchor.point(p_open), cfg.camera_anchor.p_world_rest, atol=1e-9)
+    # at rest, out of the robot's way: where the mouse hand starts a robot-to-human round
+    from app.hand.calibration import REST_WORLD_M
+    from app.handover.participant import default_hand_start
+
+    assert cfg.camera_anchor.p_world_rest == REST_WORLD_M
+    np.testing.assert_allclose(REST_WORLD_M, default_hand_start("r2h").p_world_palm)
     assert cal.grab_curl_open_rad < cal.grab_curl_closed_rad
     # with this participant's thresholds their open hand reads open and their fist closed
     pipe = pipeline_for("camera", cfg, "calibrated")
@@ -90,6 +96,42 @@ def test_calibration_turns_the_hand_held_up_into_the_hand_held_out() -> None:
         Calibration.from_json({**cal.as_json(), "palm_turn_wxyz": [2.0, 0.0, 0.0, 0.0]})
     with pytest.raises(ValueError, match="palm_turn_wxyz"):
         RetargetConfig(palm_turn_wxyz=(0.5, 0.0, 0.0, 0.0))
+
+
+def test_calibration_opens_the_relaxed_open_hand_flat_and_keeps_the_fist() -> None:
+    """A relaxed open hand bends the fingers (the iCub fingertips would push the bar as the
+    hand comes around it); calibrated, the open hand's flexion joints are straight and the fist still
+    closes as far as the participant's fist did, and the grab reads the same."""
+    from app.hand.frame import ICUB_JOINTS
+    from app.hand.retarget import ICUB_LOWER, retarget
+
+    open_hand, fist, _ = _poses()
+    cal = calibrate(open_hand, fist)
+    cfg = apply_calibration(HandConfig(), cal)
+    # the fingers' flexion joints (the thumb's base barely moves between the two poses: left as is)
+    flex = [
+        i
+        for i, j in enumerate(ICUB_JOINTS)
+        if j.split("_")[0] in ("index", "medium", "pinky") and "add" not in j
+    ]
+    anchor = cfg.camera_anchor
+
+    def mean_flexion(samples: list, rc: RetargetConfig) -> float:
+        out = [retarget(anchor.observation(s.hands[0]), "right", rc) for s in samples]
+        return float(np.mean([r.fingers[flex] for r in out if r is not None]))
+
+    relaxed, flat = mean_flexion(open_hand, RetargetConfig()), mean_flexion(open_hand, cfg.retarget)
+    assert relaxed > 0.2 and flat < 0.6 * relaxed, (relaxed, flat)
+    fist_raw, fist_cal = mean_flexion(fist, RetargetConfig()), mean_flexion(fist, cfg.retarget)
+    assert fist_cal > 0.6 * fist_raw, (
+        fist_raw,
+        fist_cal,
+    )  # stretched from the open hand: the median fist is kept
+    assert ICUB_LOWER[flex].max() == 0.0
+    with pytest.raises(ValueError, match="come together"):
+        RetargetConfig(finger_open_rad=cal.finger_open_rad)
+    with pytest.raises(ValueError, match="finger_fist_rad"):
+        RetargetConfig(finger_open_rad=cal.finger_open_rad, finger_fist_rad=(0.0,) * 3)
 
 
 def test_calibration_refuses_too_few_frames_or_no_fist() -> None:

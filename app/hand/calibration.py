@@ -2,8 +2,9 @@
 
 From the camera landmarks of the two poses (DeviceSamples in the camera frame, metres):
 - workspace: the open hand's median palm position becomes the camera anchor's ``p_device_rest``,
-  so the hand held where the participant held it maps to the world rest point (in front of the
-  participant, ``Anchor.p_world_rest``), whatever the camera's placement;
+  so the hand held where the participant held it maps to the world rest point ``REST_WORLD_M``
+  (in front of the participant, 20 cm to their right of where the robot holds the bar out: out of
+  the robot's way, as the mouse hand starts a robot-to-human round), whatever the camera's placement;
 - grab thresholds: the median finger curl of the open hand and of the fist (the iCub joints
   ``retarget`` makes of them, index/middle/pinky summed / 3, rad) become ``grab_curl_open_rad`` and
   ``grab_curl_closed_rad``, moved ``margin`` of the way towards each other so that this participant's
@@ -13,7 +14,10 @@ From the camera landmarks of the two poses (DeviceSamples in the camera frame, m
   to the side), a fixed turn in the palm frame (``RetargetConfig.palm_turn_wxyz``). A hand held up to
   a webcam faces the camera, fingers up, which would be the iCub hand's palm pushed flat at the robot;
   with the turn, that hand is the hand held out to take the bar, and turning the real hand turns the
-  simulated one about the same world axes.
+  simulated one about the same world axes;
+- the fingers' range: the two poses' median iCub joints (``RetargetConfig.finger_open_rad`` /
+  ``finger_fist_rad``): this participant's relaxed open hand opens the iCub hand flat, their fist closes
+  it as far as their fist does.
 The scale stays the anchor's (monocular depth is approximate: ``app.hand.landmarks``).
 """
 
@@ -26,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from app.hand.frame import N_FINGER_JOINTS
 from app.hand.mapping import mirror_observation
 from app.hand.observation import DeviceSample, other_side
 from app.hand.pipeline import HandConfig, default_palm_rotation
@@ -34,6 +39,11 @@ from app.transforms import mat_from_quat, quat_from_mat
 
 __all__ = ["Calibration", "CalibrationError", "apply_calibration", "calibrate"]
 
+#: Where a calibrated webcam hand rests (palm, m, world): the robot-to-human round's hand start
+#: (``app.handover.participant.default_hand_start``; a test holds them equal). The uncalibrated
+#: anchor's rest (0.13, 0, 0) puts the open fingers ~2 cm from the bar the robot holds out: a few cm of
+#: monocular depth error and the hand at rest bumps it.
+REST_WORLD_M = (0.02, 0.22, 0.06)
 #: Fewest tracked frames of each pose a calibration needs.
 MIN_FRAMES = 2
 
@@ -45,7 +55,8 @@ class CalibrationError(ValueError):
 @dataclass(frozen=True)
 class Calibration:
     """p_device_rest: camera frame, m. grab_curl_open_rad / grab_curl_closed_rad: rad. palm_turn_wxyz:
-    unit quaternion in the palm frame (see module; identity in calibrations stored before it)."""
+    unit quaternion in the palm frame (see module; identity in calibrations stored before it).
+    finger_open_rad / finger_fist_rad: 11 iCub joints each (rad), or None (stored before them)."""
 
     p_device_rest: tuple[float, float, float]
     grab_curl_open_rad: float
@@ -53,6 +64,8 @@ class Calibration:
     frames_open: int
     frames_fist: int
     palm_turn_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    finger_open_rad: tuple[float, ...] | None = None
+    finger_fist_rad: tuple[float, ...] | None = None
 
     def as_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -67,23 +80,34 @@ class Calibration:
             lo, hi = float(d["grab_curl_open_rad"]), float(d["grab_curl_closed_rad"])
             n_open, n_fist = int(d.get("frames_open", 0)), int(d.get("frames_fist", 0))
             q = tuple(float(v) for v in d.get("palm_turn_wxyz", (1.0, 0.0, 0.0, 0.0)))
+            fo, ff = d.get("finger_open_rad"), d.get("finger_fist_rad")
+            fo = None if fo is None else tuple(float(v) for v in fo)
+            ff = None if ff is None else tuple(float(v) for v in ff)
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"calibration: bad or missing field ({exc})") from None
         if len(p) != 3 or not all(np.isfinite(p)) or not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise ValueError(f"calibration: p_device_rest {p} or curls {lo}..{hi} out of range")
         if len(q) != 4 or not all(np.isfinite(q)) or abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:
             raise ValueError(f"calibration: palm_turn_wxyz {q} is not a unit quaternion")
-        return Calibration((p[0], p[1], p[2]), lo, hi, n_open, n_fist, (q[0], q[1], q[2], q[3]))
+        if (fo is None) != (ff is None) or any(
+            v is not None and (len(v) != N_FINGER_JOINTS or not all(np.isfinite(v))) for v in (fo, ff)
+        ):
+            raise ValueError(
+                f"calibration: finger_open_rad, finger_fist_rad: not {N_FINGER_JOINTS} angles each"
+            )
+        return Calibration((p[0], p[1], p[2]), lo, hi, n_open, n_fist, (q[0], q[1], q[2], q[3]), fo, ff)
 
 
 def _curls(
     samples: Sequence[DeviceSample], config: HandConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Palm positions (camera frame, m), finger curls (rad) and untuned palm orientations (world, wxyz,
-    mirrored as the pipeline mirrors) of the samples' first hand."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Palm positions (camera frame, m), finger curls (rad), untuned palm orientations (world, wxyz,
+    mirrored as the pipeline mirrors) and unmapped iCub finger joints (rad) of the samples' first hand."""
     anchor = config.camera_anchor
-    plain = dataclasses.replace(config.retarget, palm_turn_wxyz=(1.0, 0.0, 0.0, 0.0))
-    palms, curls, quats = [], [], []
+    plain = dataclasses.replace(
+        config.retarget, palm_turn_wxyz=(1.0, 0.0, 0.0, 0.0), finger_open_rad=None, finger_fist_rad=None
+    )
+    palms, curls, quats, fingers = [], [], [], []
     for s in samples:
         if not s.hands or s.hands[0].keypoints is None:
             continue
@@ -100,10 +124,12 @@ def _curls(
         palms.append(h.p_palm)
         curls.append(float(r.fingers[5:].sum()) / 3.0)
         quats.append(quat_from_mat(r.R_world_palm))
+        fingers.append(r.fingers)
     return (
         np.array(palms, dtype=float).reshape(-1, 3),
         np.array(curls, dtype=float),
         np.array(quats, dtype=float).reshape(-1, 4),
+        np.array(fingers, dtype=float).reshape(-1, N_FINGER_JOINTS),
     )
 
 
@@ -124,8 +150,8 @@ def calibrate(
     """The calibration of one participant and camera (module docstring); CalibrationError if the hand
     was not seen often enough in a pose, or the fist is not more curled than the open hand."""
     config = config or HandConfig()
-    p_open, c_open, q_open = _curls(open_hand, config)
-    _, c_fist, _ = _curls(fist, config)
+    p_open, c_open, q_open, f_open = _curls(open_hand, config)
+    _, c_fist, _, f_fist = _curls(fist, config)
     if len(c_open) < MIN_FRAMES:
         raise CalibrationError("Your open hand was not seen well enough. Please try again.")
     if len(c_fist) < MIN_FRAMES:
@@ -145,18 +171,25 @@ def calibrate(
         len(c_open),
         len(c_fist),
         (float(turn[0]), float(turn[1]), float(turn[2]), float(turn[3])),
+        tuple(float(v) for v in np.median(f_open, axis=0)),
+        tuple(float(v) for v in np.median(f_fist, axis=0)),
     )
 
 
 def apply_calibration(config: HandConfig, cal: Calibration) -> HandConfig:
-    """``config`` with the calibration's camera rest point, grab thresholds and palm turn."""
+    """``config`` with the calibration's camera rest point (mapped to ``REST_WORLD_M``), grab
+    thresholds, palm turn and finger range."""
     return dataclasses.replace(
         config,
-        camera_anchor=dataclasses.replace(config.camera_anchor, p_device_rest=cal.p_device_rest),
+        camera_anchor=dataclasses.replace(
+            config.camera_anchor, p_device_rest=cal.p_device_rest, p_world_rest=REST_WORLD_M
+        ),
         retarget=dataclasses.replace(
             config.retarget,
             grab_curl_open_rad=cal.grab_curl_open_rad,
             grab_curl_closed_rad=cal.grab_curl_closed_rad,
             palm_turn_wxyz=cal.palm_turn_wxyz,
+            finger_open_rad=cal.finger_open_rad,
+            finger_fist_rad=cal.finger_fist_rad,
         ),
     )

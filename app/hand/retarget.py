@@ -103,6 +103,12 @@ class RetargetConfig:
         iCub palm's rotation is R_measured @ R(turn)), with the iCub knuckles kept on the human ones.
         Identity by default; a webcam calibration sets it so that the hand held up to the camera
         becomes the hand held out ready to take the bar (``app.hand.calibration``).
+    finger_open_rad, finger_fist_rad: a participant's own open hand and fist, as iCub joints (11,
+        ICUB_JOINTS order, rad), or None. Set (by a webcam calibration), each joint whose fist bends it
+        ``FINGER_RANGE_MIN_RAD`` more than the open hand is mapped linearly from that range onto the
+        iCub's, from its lower limit (straight) to the fist's angle: a relaxed open hand (whose
+        fingers curl ~1 rad) opens the iCub hand flat, so that it can come around the bar without its
+        fingertips pushing it. The grab still follows the unmapped curl.
     """
 
     knuckle_offset_palm: tuple[float, float, float] = (0.011, 0.0, 0.004)
@@ -123,6 +129,8 @@ class RetargetConfig:
     grab_curl_open_rad: float = 0.3
     grab_curl_closed_rad: float = 3.0
     palm_turn_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    finger_open_rad: tuple[float, ...] | None = None
+    finger_fist_rad: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.orientation not in ("device", "keypoints"):
@@ -154,6 +162,16 @@ class RetargetConfig:
         if not ok or abs(math.sqrt(sum(v * v for v in q)) - 1.0) > 1e-6:
             raise ValueError(f"RetargetConfig.palm_turn_wxyz must be a unit wxyz quaternion, got {q!r}")
         object.__setattr__(self, "palm_turn_wxyz", tuple(float(v) for v in q))  # hashable (a TOML list)
+        ranges = (self.finger_open_rad, self.finger_fist_rad)
+        if (ranges[0] is None) != (ranges[1] is None):
+            raise ValueError("RetargetConfig.finger_open_rad and finger_fist_rad come together (or neither)")
+        for name, angles in zip(("finger_open_rad", "finger_fist_rad"), ranges, strict=True):
+            if angles is not None:
+                if len(angles) != N_FINGER_JOINTS or not all(
+                    isinstance(x, int | float) and math.isfinite(x) for x in angles
+                ):
+                    raise ValueError(f"RetargetConfig.{name} must be {N_FINGER_JOINTS} finite angles (rad)")
+                object.__setattr__(self, name, tuple(float(x) for x in angles))
         if not (0.0 < self.sphere_closed_m < self.sphere_open_m):
             raise ValueError("RetargetConfig needs 0 < sphere_closed_m < sphere_open_m")
         if not (0.0 < self.pinch_closed_m < self.pinch_open_m):
@@ -330,6 +348,19 @@ def _estimate_pinch(tips: F64 | None, cfg: RetargetConfig) -> float:
     return _ramp(d, cfg.pinch_open_m, cfg.pinch_closed_m)
 
 
+#: Least bend (rad) from a participant's open hand to their fist for a joint to be range-mapped.
+FINGER_RANGE_MIN_RAD = 0.15
+
+
+def _own_range(q: F64, q_open: tuple[float, ...], q_fist: tuple[float, ...]) -> F64:
+    """Joints mapped from [open, fist] onto [iCub lower limit, fist] (see RetargetConfig), clipped."""
+    o, c = np.asarray(q_open), np.asarray(q_fist)
+    span = c - o
+    mapped = ICUB_LOWER + np.clip((q - o) / np.where(span > 0, span, 1.0), 0.0, 1.0) * (c - ICUB_LOWER)
+    out = np.where(span >= FINGER_RANGE_MIN_RAD, mapped, q)
+    return np.clip(out, ICUB_LOWER, ICUB_UPPER)
+
+
 @functools.lru_cache(maxsize=8)
 def _turn_matrix(q: tuple[float, float, float, float]) -> F64:
     return mat_from_quat(np.asarray(q, dtype=np.float64))
@@ -364,6 +395,8 @@ def retarget(obs: HandObservation, side: Side, cfg: RetargetConfig) -> Retargete
             else _ramp(curl, cfg.grab_curl_open_rad, cfg.grab_curl_closed_rad)
         )
         pinch = obs.pinch if obs.pinch is not None else _estimate_pinch(kp[[4, 8]], cfg)
+        if cfg.finger_open_rad is not None and cfg.finger_fist_rad is not None:
+            fingers = _own_range(fingers, cfg.finger_open_rad, cfg.finger_fist_rad)
     else:
         knuckles = obs.p_palm + cfg.palm_to_knuckles_m * R[:, 0]
         grab = obs.grab if obs.grab is not None else _estimate_grab(obs, cfg)
