@@ -1,29 +1,43 @@
 """End to end in a real headless Chromium whose webcam is a real hand video: the participant's own
-webcam, tracked in the page by MediaPipe Hands (served by the study server), drives the iCub hand.
+webcam, tracked in the page by MediaPipe Hands (served by the study server), is calibrated and drives
+the iCub hand onto the bar the robot holds out in a robot-to-human round.
 
 Chromium plays ``data/recordings/video/hand-video-0-399.mp4`` (a real right hand opening, closing and
-turning; converted here to MJPEG with OpenCV) as its camera. The test acts only through the page (the
-input folder's dropdown and buttons, the preview's caption, the round's buttons) and reads the result
-back from the recorded round file (``study.recorder.read_round``), never from server state.
+turning) as its camera, as ``tests/handvideo.py`` cuts it: the open hand and the fist for the
+calibration, then the hand moving onto the bar, closing there and pulling it back (its frames moved and
+scaled in the image, as a camera sees a hand move; MJPEG, looped by Chromium). The test acts only
+through the page (the input folder's dropdown and buttons, the preview's caption, the round's buttons)
+and reads the result back from the study's files (``session.json``, ``study.recorder.read_round``),
+never from server state.
+
+Not asserted: that the hand's own grab then takes the bar. A video cannot watch the scene and correct
+itself as a person does; here the page tracks ~2 frames a second (software WebGL), so the hand moves in
+1-2 cm steps, and its per-frame depth (monocular) and finger curl wander by cm and tenths of a radian
+between frames; in 7 runs the curled fingertips or a step bumped the compliant gripper over the release
+threshold (0.05 m/s) before the hand closed: "released into no hand". The same shots replayed headless
+through the same pipeline at 2 frames/s deliver the bar in 12 of 12 rounds (rigid and compliant).
 """
 
 from __future__ import annotations
 
+import json
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from conftest import CHROMIUM, CHROMIUM_ARGS, SMALL, TINY, BrowserKit, needs_chromium
+from handvideo import calibration_shots, mjpeg, reach_shots, reach_target
 from webkit import small_study
 
+from app.handover.participant import GRASP_IN_PALM
+from app.transforms import mat_from_quat
 from app.web import serve
 from app.web._webcam import vendor_problem
 from study.recorder import read_round
 
-VIDEO = Path(__file__).resolve().parents[1] / "data" / "recordings" / "video" / "hand-video-0-399.mp4"
 TOML = """
-wait_timeout_s = 12.0
 retract_s = 1.5
 [poses]
 start = [-0.75, 0.0, -0.06]
@@ -42,32 +56,12 @@ pytestmark = [
 ]
 
 
-#: The camera's sequence: the video's open hand (frames 290-349) then its fist (258-279), each slowed
-#: down (every frame shown 4 and 11 times) to ~8 s a pose, so that the calibration's "open" and "fist"
-#: prompts (each ~1.5 s to settle plus >= 4 s of frames) can find the pose held; Chromium loops it.
-OPEN = [i for i in range(290, 350) for _ in range(4)]
-FIST = [i for i in range(258, 280) for _ in range(11)]
-
-
-def mjpeg_of(video: Path, out: Path, frames: list[int], size: tuple[int, int] = (320, 180)) -> int:
-    """The video's ``frames`` (indices, in this order) as an MJPEG file (concatenated JPEGs: Chromium's
-    fake camera format), scaled to ``size``."""
-    import cv2
-
-    cap = cv2.VideoCapture(str(video))
-    jpgs = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        ok, jpg = cv2.imencode(".jpg", cv2.resize(frame, size, interpolation=cv2.INTER_AREA))
-        assert ok
-        jpgs.append(jpg.tobytes())
-    cap.release()
-    with out.open("wb") as f:
-        for i in frames:
-            f.write(jpgs[i])
-    return len(jpgs)
+def _wait_text(locator: Any, text: str, timeout_s: float) -> None:
+    """Until the element's text contains ``text`` (polled a few times a second, as a person glances)."""
+    end = time.monotonic() + timeout_s
+    while text not in locator.inner_text(timeout=10_000):
+        assert time.monotonic() < end, f"never said {text!r}: {locator.inner_text()!r}"
+        time.sleep(0.2)
 
 
 def _choose_input(page: Any, name: str) -> None:
@@ -89,7 +83,8 @@ def test_own_webcam_moves_the_hand_in_a_recorded_round(tmp_path: Path) -> None:
     from app.handover.config import load_config
 
     cam = tmp_path / "hand.mjpeg"
-    assert mjpeg_of(VIDEO, cam, OPEN + FIST) == 400
+    shots = calibration_shots() + reach_shots()
+    assert mjpeg(cam, shots) == len(shots)
     (tmp_path / "round.toml").write_text(TOML)
     app = serve(
         small_study("webcam", practice_s=0.5),
@@ -132,7 +127,11 @@ def test_own_webcam_moves_the_hand_in_a_recorded_round(tmp_path: Path) -> None:
                 page.get_by_text("Hand tracked").wait_for(timeout=120000)  # wasm, graph and models load
                 page.set_viewport_size(SMALL)
                 calibrated = False
+                state = page.locator("#zerog-webcam-state")
                 for _ in range(4):  # a prompt that caught the other pose asks to try again, as a person would
+                    # as the person brings the open hand into view (the preview says so), they press
+                    _wait_text(state, "No hand in view", 120)
+                    _wait_text(state, "Hand tracked", 60)
                     page.get_by_role("button", name="Calibrate my hand").click(force=True)
                     page.get_by_text("Hold your hand up").first.wait_for(timeout=15000)
                     page.get_by_text("Now make a fist").first.wait_for(timeout=60000)
@@ -156,7 +155,12 @@ def test_own_webcam_moves_the_hand_in_a_recorded_round(tmp_path: Path) -> None:
     assert any("/zerog/vendor/mediapipe-hands/" in u for u in requests)
     rounds = sorted((tmp_path / "studies").rglob("round-*.mcap"))
     assert rounds, "no round was recorded"
-    hand = read_round(rounds[0])["/hand"]
+    (session,) = [json.loads(p.read_text()) for p in (tmp_path / "studies").rglob("session.json")]
+    outcome = session["rounds"][0]["attempts"][-1]["outcome"]
+    print("the webcam round:", outcome)  # the grab's success is not asserted: see the module docstring
+    log = read_round(rounds[-1])
+    assert [m["to_state"] for _, m in log["/fsm"]][-1] in ("done", "failed")
+    hand = log["/hand"]
     tracked = [m for _, m in hand if m["tracked"]]
     assert len(tracked) >= 0.3 * len(hand), f"{len(tracked)} of {len(hand)} hand samples tracked"
     p = np.array([m["p"] for m in tracked])
@@ -164,6 +168,14 @@ def test_own_webcam_moves_the_hand_in_a_recorded_round(tmp_path: Path) -> None:
     # the webcam hand moved: the palm travelled and the fingers changed (the video opens and closes it)
     assert float(np.ptp(p, axis=0).max()) > 0.01, np.ptp(p, axis=0)
     assert float(np.ptp(fingers, axis=0).max()) > 0.2, np.ptp(fingers, axis=0)
+    # and it went where the camera's hand went: its grasp point came onto the bar held out, within 3 cm
+    # of the planned point, and it rested out of the robot's way (the calibrated rest)
+    grasp = np.array(
+        [np.asarray(m["p"]) + mat_from_quat(np.asarray(m["q"])) @ GRASP_IN_PALM for m in tracked]
+    )
+    near = float(np.min(np.linalg.norm(grasp - reach_target(), axis=1)))
+    assert near < 0.03, near
+    assert float(np.max(grasp[:, 1])) > 0.15  # at rest, 20 cm to the participant's right
     # the hand's own grab: with this participant's calibrated thresholds the video's open hand reads
     # open and its fist closed (grab is what the simulation's grasp follows)
     grab = np.array([m["grab"] for m in tracked])

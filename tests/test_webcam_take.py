@@ -1,0 +1,38 @@
+"""A webcam hand takes the bar in a robot-to-human round, headless: the landmarks the participant's page
+computes on the real hand video's frames (``data/recordings/landmarks/hand-video-mediapipe-web.json``),
+moved as ``tests/handvideo.py`` moves the hand (onto the bar held out, closed there, pulled back),
+calibrated, through the project's landmark pipeline at the page's ~2 tracked frames a second, into a
+real round (contact physics, the FSM, the impedance controller). The hand's own grab takes the bar and
+the robot lets go into it, rigid and compliant."""
+
+from __future__ import annotations
+
+import pytest
+from handvideo import FPS, STILL_OPEN, Shot, _config, landmark_records, reach_shots
+
+from app.hand.landmarks import LandmarkConfig, LandmarkParser
+from app.hand.pipeline import pipeline_for
+from app.handover.runner import RoundRunner, TrackDriver, run_headless
+
+#: The page tracks about one camera frame in 15 here (software WebGL on 2 busy cores).
+STRIDE = 15
+
+
+def _frames(wait_s: float) -> list:
+    """HandFrames of the calibrated webcam: the hand at rest ``wait_s``, then the reach."""
+    shots = [Shot(STILL_OPEN)] * int(wait_s * FPS) + reach_shots()
+    parser, pipe = LandmarkParser(LandmarkConfig(), strict=False), pipeline_for("camera", _config(), "webcam")
+    out = []
+    for rec in landmark_records(shots)[::STRIDE]:
+        sample = parser.sample(rec, "webcam", rec["t"])
+        if sample is not None:
+            out.append(pipe.process(sample))
+    return out
+
+
+@pytest.mark.parametrize("behavior", ["rigid", "compliant"])
+def test_the_webcam_hand_takes_the_bar_with_its_own_grab(behavior: str) -> None:
+    runner = RoundRunner("r2h", behavior)
+    res = run_headless(runner, TrackDriver(_frames(24.0)), max_s=120.0)  # the light is green at ~20 s
+    assert res["success"] is True and res["reason"] == "delivered", res
+    assert runner.world.hand_holding
