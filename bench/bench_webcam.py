@@ -98,58 +98,19 @@ def _hooks() -> tuple[dict[str, list[Any]], Any]:
 
 def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
     """Per-frame step times (ms) of one run (module docstring)."""
-    from playwright.sync_api import sync_playwright
-
     sys.path.insert(0, str(ROOT / "tests"))
-    from conftest import CHROMIUM, CHROMIUM_ARGS, TINY, BrowserKit  # type: ignore[import-not-found]
-    from test_e2e_webcam import _choose_input  # type: ignore[import-not-found]
-    from webkit import small_study  # type: ignore[import-not-found]
-
-    from app.web import serve
+    from webkit import webcam_session  # type: ignore[import-not-found]
 
     log, restore = _hooks()
     tmp = Path(tempfile.mkdtemp(prefix="bench-webcam-"))
     cam = tmp / "hand.mjpeg"
     _mjpeg(cam)
-    app = serve(
-        small_study("benchwebcam", practice_s=3600.0),
-        sessions="thread",
-        port=0,
-        experimenter_port=0,
-        data_root=tmp / "studies",
-        token="bench-webcam",
-        track_dir=None,
-        browser_webcam=True,
-        block=False,
-        verbose=False,
-    )
     try:
-        code = app.manager.create_participant("P01")[1]
-        with sync_playwright() as p:
-            browser = p.chromium.launch(
-                executable_path=str(CHROMIUM),
-                headless=True,
-                args=[
-                    *CHROMIUM_ARGS,
-                    "--use-fake-device-for-media-stream",
-                    "--use-fake-ui-for-media-stream",
-                    f"--use-file-for-fake-video-capture={cam}",
-                ],
-            )
-            try:
-                page = browser.new_context(viewport={"width": 480, "height": 270}).new_page()
-                BrowserKit.enter_code(page, app.participant_url, code)
-                page.get_by_text("time left").first.wait_for(timeout=30000)
-                _choose_input(page, "Webcam (your browser)")
-                page.set_viewport_size(TINY)
-                page.get_by_text("Hand tracked").wait_for(timeout=180000)
-                n0 = len(log["records"])
-                page.wait_for_timeout(int(collect_s * 1000))
-                n1 = len(log["records"])
-            finally:
-                browser.close()
+        with webcam_session("benchwebcam", tmp / "studies", "bench-webcam", cam) as page:
+            n0 = len(log["records"])
+            page.wait_for_timeout(int(collect_s * 1000))
+            n1 = len(log["records"])
     finally:
-        app.stop()
         restore()
     recs = log["records"][n0:n1]
     first = log["records"][0]

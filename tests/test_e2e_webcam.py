@@ -15,7 +15,7 @@ itself as a person does; here the page tracks ~2 frames a second (software WebGL
 1-2 cm steps, and its per-frame depth (monocular) and finger curl wander by cm and tenths of a radian
 between frames; in 7 runs the curled fingertips or a step bumped the compliant gripper over the release
 threshold (0.05 m/s) before the hand closed: "released into no hand". The same shots replayed headless
-through the same pipeline at 2 frames/s deliver the bar in 12 of 12 rounds (rigid and compliant).
+through the same pipeline at 2 frames/s deliver the bar (tests/test_webcam_take.py; a dev check: 12 of 12).
 """
 
 from __future__ import annotations
@@ -27,13 +27,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import CHROMIUM, CHROMIUM_ARGS, SMALL, TINY, BrowserKit, needs_chromium
+from conftest import SMALL, TINY, BrowserKit, needs_chromium
 from handvideo import calibration_shots, mjpeg, reach_shots, reach_target
-from webkit import small_study
+from webkit import choose_input, launch_with_camera, serve_webcam_study
 
 from app.handover.participant import GRASP_IN_PALM
 from app.transforms import mat_from_quat
-from app.web import serve
 from app.web._webcam import vendor_problem
 from study.recorder import read_round
 
@@ -64,19 +63,6 @@ def _wait_text(locator: Any, text: str, timeout_s: float) -> None:
         time.sleep(0.2)
 
 
-def _choose_input(page: Any, name: str) -> None:
-    """Open the panel's "Hand input" folder, pick ``name`` in its dropdown, press "Use this input"."""
-    folder = page.get_by_text("Hand input", exact=True)
-    if page.get_by_role("button", name="Use this input").count() == 0 or not (
-        page.get_by_role("button", name="Use this input").first.is_visible()
-    ):
-        folder.first.click(force=True)
-    BrowserKit.field(page, "Input").click(force=True)
-    page.get_by_role("option", name=name).click(force=True)
-    page.wait_for_timeout(400)  # the choice reaches Python before the click does
-    page.get_by_role("button", name="Use this input").click(force=True)
-
-
 def test_own_webcam_moves_the_hand_in_a_recorded_round(tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
@@ -86,40 +72,25 @@ def test_own_webcam_moves_the_hand_in_a_recorded_round(tmp_path: Path) -> None:
     shots = calibration_shots() + reach_shots()
     assert mjpeg(cam, shots) == len(shots)
     (tmp_path / "round.toml").write_text(TOML)
-    app = serve(
-        small_study("webcam", practice_s=0.5),
-        sessions="thread",
-        port=0,
-        experimenter_port=0,
-        data_root=tmp_path / "studies",
+    app = serve_webcam_study(
+        "webcam",
+        tmp_path / "studies",
+        "webcam-test-token",
+        practice_s=0.5,
         round_config=load_config(tmp_path / "round.toml"),
-        token="webcam-test-token",
-        track_dir=None,
-        browser_webcam=True,
         scene_rate_hz=20.0,
-        block=False,
-        verbose=False,
     )
     requests: list[str] = []
     try:
         code = app.manager.create_participant("P01")[1]
         with sync_playwright() as p:
-            browser = p.chromium.launch(
-                executable_path=str(CHROMIUM),
-                headless=True,
-                args=[
-                    *CHROMIUM_ARGS,
-                    "--use-fake-device-for-media-stream",
-                    "--use-fake-ui-for-media-stream",
-                    f"--use-file-for-fake-video-capture={cam}",
-                ],
-            )
+            browser = launch_with_camera(p, cam)
             try:
                 page = browser.new_context(viewport=SMALL).new_page()
                 page.on("request", lambda r: requests.append(r.url))
                 BrowserKit.enter_code(page, app.participant_url, code)
                 page.get_by_role("button", name="Start round").wait_for(timeout=30000)
-                _choose_input(page, "Webcam (your browser)")
+                choose_input(page, "Webcam (your browser)")
                 page.get_by_text("Using: Webcam (your browser)").wait_for(timeout=15000)
                 preview = page.locator("#zerog-webcam").inner_text(timeout=15000)
                 assert "video stays in this browser" in preview

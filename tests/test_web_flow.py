@@ -80,22 +80,34 @@ def _onboard(c: ProtocolClient, app: WebApp) -> None:
     _press(c, "Continue")
 
 
+#: How often the flow tries a grasp before it fails: on a loaded 2-core machine about one close in
+#: three missed (the bar knocked away), so 3 tries failed ~1 run in 4 there.
+TRIES = 6
+
+
 def _grasp_once(c: ProtocolClient, s: object, n: int) -> None:
     """Hand onto the floating bar, close until the page counts grasp ``n``, open, put the bar back.
 
-    As a participant would: when a close does not take hold (the hand, moved fast, can knock the
-    weightless bar away: seen on a loaded machine), open, step back, put the bar back and try again.
+    As a participant would: the hand comes in from the side, palm first; when a close does not take
+    hold (the hand can knock the weightless bar away), open, step back, put the bar back, try again.
     """
     gizmo = s.gizmo  # type: ignore[attr-defined]
     world = s.run.world  # type: ignore[attr-defined]
     target = np.array([0.02, 0.02, 0.06])  # the palm where it holds the bar at the origin
 
-    def away() -> None:
+    def aside() -> None:
         c.drag_hand(gizmo.current().p_world_palm, HAND_REST)
         assert wait_until(lambda: np.linalg.norm(world.hand_pose()[0] - HAND_REST) < 0.01, 5)  # away
+
+    def away() -> None:
+        aside()
         _press(c, "Put the bar back")
 
-    for _try in range(3):
+    for _try in range(TRIES):
+        # from the side, palm first, as the page teaches (a straight drag from anywhere can sweep the
+        # fingers through the floating bar: seen knocking it ~1 m away on a loaded machine)
+        if np.linalg.norm(world.hand_pose()[0] - HAND_REST) > 0.01:
+            aside()
         c.drag_hand(gizmo.current().p_world_palm, target)
         assert wait_until(lambda: np.linalg.norm(world.hand_pose()[0] - target) < 0.005, 5)  # it got there
         _press(c, "Close hand")
@@ -106,7 +118,7 @@ def _grasp_once(c: ProtocolClient, s: object, n: int) -> None:
         away()
         if held:
             return
-    raise AssertionError(f"grasp {n} not counted in 3 tries: {c.texts()[-300:]}")
+    raise AssertionError(f"grasp {n} not counted in {TRIES} tries: {c.texts()[-300:]}")
 
 
 def test_consent_briefing_check_practice_rounds_outcome_questionnaire_debrief(

@@ -525,3 +525,94 @@ def log_in(client: ProtocolClient, token: str, timeout_s: float = 10.0) -> bool:
         ),
         3.0,
     )
+
+
+def serve_webcam_study(
+    name: str, data_root: Any, token: str, practice_s: float = 3600.0, **serve_kw: Any
+) -> Any:
+    """``serve`` a ``small_study`` that offers the participant's browser webcam (sessions as threads,
+    free ports, no tracks), not blocking; ``serve_kw`` adds to or overrides those settings."""
+    from app.web import serve
+
+    kw: dict[str, Any] = {
+        "sessions": "thread",
+        "port": 0,
+        "experimenter_port": 0,
+        "data_root": data_root,
+        "token": token,
+        "track_dir": None,
+        "browser_webcam": True,
+        "block": False,
+        "verbose": False,
+    }
+    return serve(small_study(name, practice_s=practice_s), **{**kw, **serve_kw})
+
+
+def launch_with_camera(playwright: Any, camera: Any) -> Any:
+    """Headless Chromium whose webcam plays ``camera`` (an MJPEG or Y4M file), permission granted."""
+    from conftest import CHROMIUM, CHROMIUM_ARGS
+
+    return playwright.chromium.launch(
+        executable_path=str(CHROMIUM),
+        headless=True,
+        args=[
+            *CHROMIUM_ARGS,
+            "--use-fake-device-for-media-stream",
+            "--use-fake-ui-for-media-stream",
+            f"--use-file-for-fake-video-capture={camera}",
+        ],
+    )
+
+
+def _field(page: Any, label: str) -> Any:
+    from conftest import BrowserKit
+
+    return BrowserKit.field(page, label)
+
+
+def choose_input(page: Any, name: str) -> None:
+    """Open the panel's "Hand input" folder, pick ``name`` in its dropdown, press "Use this input"."""
+    folder = page.get_by_text("Hand input", exact=True)
+    if page.get_by_role("button", name="Use this input").count() == 0 or not (
+        page.get_by_role("button", name="Use this input").first.is_visible()
+    ):
+        folder.first.click(force=True)
+    _field(page, "Input").click(force=True)
+    page.get_by_role("option", name=name).click(force=True)
+    page.wait_for_timeout(400)  # the choice reaches Python before the click does
+    page.get_by_role("button", name="Use this input").click(force=True)
+
+
+def webcam_page(browser: Any, app: Any, code: str, viewport: dict[str, int]) -> Any:
+    """A participant page of ``app`` in ``browser`` (see ``launch_with_camera``): the code entered, the
+    practice on, "Webcam (your browser)" chosen in the panel, the view shrunk (software WebGL: the
+    smaller the view, the more CPU for MediaPipe) and the hand tracked. Returns the page."""
+    from conftest import TINY, BrowserKit
+
+    page = browser.new_context(viewport=viewport).new_page()
+    BrowserKit.enter_code(page, app.participant_url, code)
+    page.get_by_text("time left").first.wait_for(timeout=30000)
+    choose_input(page, "Webcam (your browser)")
+    page.set_viewport_size(TINY)
+    page.get_by_text("Hand tracked").wait_for(timeout=180000)
+    return page
+
+
+@contextlib.contextmanager
+def webcam_session(name: str, data_root: Any, token: str, camera: Any) -> Any:
+    """A webcam study served (``serve_webcam_study``) and one participant's page on it in a Chromium
+    whose camera plays ``camera``, tracked (``webcam_page``, 480x270 shrunk): yields the page; closes
+    the browser and stops the server after."""
+    from playwright.sync_api import sync_playwright
+
+    app = serve_webcam_study(name, data_root, token)
+    try:
+        code = app.manager.create_participant("P01")[1]
+        with sync_playwright() as p:
+            browser = launch_with_camera(p, camera)
+            try:
+                yield webcam_page(browser, app, code, {"width": 480, "height": 270})
+            finally:
+                browser.close()
+    finally:
+        app.stop()

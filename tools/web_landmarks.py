@@ -49,15 +49,10 @@ def frames_wanted() -> list[int]:
 
 def record(frames: list[int]) -> list[dict[str, Any]]:
     """One record per frame (module docstring): ``frame``, ``handedness``, ``image``, ``world``."""
-    from playwright.sync_api import sync_playwright
-
     sys.path.insert(0, str(ROOT / "tests"))
     import handvideo as hv  # type: ignore[import-not-found]
-    from conftest import CHROMIUM, CHROMIUM_ARGS, TINY, BrowserKit  # type: ignore[import-not-found]
-    from test_e2e_webcam import _choose_input  # type: ignore[import-not-found]
-    from webkit import small_study  # type: ignore[import-not-found]
+    from webkit import webcam_session  # type: ignore[import-not-found]
 
-    from app.web import serve
     from app.web._webcam import BrowserWebcam
 
     shots: list[Any] = [hv.Shot(hv.NO_HAND)] * round(LEAD_S * hv.FPS)
@@ -76,47 +71,14 @@ def record(frames: list[int]) -> list[dict[str, Any]]:
         return saved(self, rec)
 
     BrowserWebcam._line = line  # type: ignore[method-assign]
-    app = serve(
-        small_study("weblandmarks", practice_s=3600.0),
-        sessions="thread",
-        port=0,
-        experimenter_port=0,
-        data_root=tmp / "studies",
-        token="web-landmarks",
-        track_dir=None,
-        browser_webcam=True,
-        block=False,
-        verbose=False,
-    )
     try:
-        code = app.manager.create_participant("P01")[1]
-        with sync_playwright() as p:
-            browser = p.chromium.launch(
-                executable_path=str(CHROMIUM),
-                headless=True,
-                args=[
-                    *CHROMIUM_ARGS,
-                    "--use-fake-device-for-media-stream",
-                    "--use-fake-ui-for-media-stream",
-                    f"--use-file-for-fake-video-capture={cam}",
-                ],
-            )
-            try:
-                page = browser.new_context(viewport={"width": 480, "height": 270}).new_page()
-                BrowserKit.enter_code(page, app.participant_url, code)
-                page.get_by_text("time left").first.wait_for(timeout=30000)
-                _choose_input(page, "Webcam (your browser)")
-                page.set_viewport_size(TINY)
-                page.get_by_text("Hand tracked").wait_for(timeout=180000)
-                with lock:
-                    n0 = len(seen)
-                page.wait_for_timeout(int(2 * len(shots) / hv.FPS * 1000) + 2000)  # two loops
-                with lock:
-                    recs = seen[n0:]
-            finally:
-                browser.close()
+        with webcam_session("weblandmarks", tmp / "studies", "web-landmarks", cam) as page:
+            with lock:
+                n0 = len(seen)
+            page.wait_for_timeout(int(2 * len(shots) / hv.FPS * 1000) + 2000)  # two loops
+            with lock:
+                recs = seen[n0:]
     finally:
-        app.stop()
         BrowserWebcam._line = saved  # type: ignore[method-assign]
     t0 = None  # the first tracked record after an empty run of >= LEAD_S - 2 s (capture time, s)
     empty_since = None

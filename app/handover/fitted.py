@@ -46,6 +46,9 @@ FIT_FILE = Path(__file__).with_name("participant_fit.toml")
 RECORDINGS = Path(__file__).resolve().parents[2] / "data" / "recordings"
 #: Copies of another take (same frames, another layout): counted once.
 DUPLICATES = ("PinchGesture-57fps-packed.json.lz",)
+#: Not takes of a moving hand: single frames of the hand video, each held still, as the browser page
+#: tracks them (``tools/web_landmarks.py``, for the webcam test); their "motion" is the cuts between.
+NOT_TAKES = ("hand-video-mediapipe-web.json",)
 STILL_MPS, MOVING_MPS, HOLD_MPS = 0.03, 0.1, 0.05
 QUANTITIES = ("tremor_m", "grip_s", "hesitation_s", "placement_m", "move_speed_mps")
 
@@ -158,7 +161,7 @@ def fit_recordings(root: Path = RECORDINGS) -> tuple[Fit, dict[str, dict[str, in
     # the hand recordings (Leap, MediaPipe landmarks); not the README, nor the hand video beside them
     skip = {".md", ".mp4", ".y4m", ".mjpeg", ".webm"}
     for path in sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() not in skip):
-        if path.name in DUPLICATES:
+        if path.name in DUPLICATES or path.name in NOT_TAKES:
             continue
         src = open_source(path)
         src.open()
