@@ -82,7 +82,7 @@ def calibration_shots() -> list[Shot]:
     return [Shot(NO_HAND)] * 45 + [Shot(STILL_OPEN)] * 240 + [Shot(STILL_FIST)] * 300
 
 
-def _config() -> Any:
+def calibrated_config() -> Any:
     """The hand configuration the calibration of ``calibration_shots`` gives (as the page would)."""
     from app.hand.calibration import apply_calibration, calibrate
     from app.hand.landmarks import LandmarkConfig, LandmarkParser
@@ -149,7 +149,7 @@ def reach_shots(
     the bar; 2 camera frames each); a moment's fist; pulled back ``PULL_M`` towards the participant
     over ``pull_s``; held ``hold_s`` (the robot retracts and the round ends while the hand holds the
     bar)."""
-    cfg = _config()
+    cfg = calibrated_config()
     recs = _records()
     target = reach_target()
     rest = Shot(STILL_OPEN)

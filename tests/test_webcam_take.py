@@ -8,7 +8,7 @@ the robot lets go into it, rigid and compliant."""
 from __future__ import annotations
 
 import pytest
-from handvideo import FPS, STILL_OPEN, Shot, _config, landmark_records, reach_shots
+from handvideo import FPS, STILL_OPEN, Shot, calibrated_config, landmark_records, reach_shots
 
 from app.hand.landmarks import LandmarkConfig, LandmarkParser
 from app.hand.pipeline import pipeline_for
@@ -21,7 +21,8 @@ STRIDE = 15
 def _frames(wait_s: float) -> list:
     """HandFrames of the calibrated webcam: the hand at rest ``wait_s``, then the reach."""
     shots = [Shot(STILL_OPEN)] * int(wait_s * FPS) + reach_shots()
-    parser, pipe = LandmarkParser(LandmarkConfig(), strict=False), pipeline_for("camera", _config(), "webcam")
+    parser = LandmarkParser(LandmarkConfig(), strict=False)
+    pipe = pipeline_for("camera", calibrated_config(), "webcam")
     out = []
     for rec in landmark_records(shots)[::STRIDE]:
         sample = parser.sample(rec, "webcam", rec["t"])

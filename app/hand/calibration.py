@@ -133,7 +133,7 @@ def _curls(
     )
 
 
-def mean_rotation(quats: np.ndarray) -> np.ndarray:
+def _mean_rotation(quats: np.ndarray) -> np.ndarray:
     """The mean of unit wxyz quaternions (n, 4) as a rotation matrix: the principal eigenvector of
     sum q q^T (Markley et al. 2007), which ignores each quaternion's sign."""
     w, v = np.linalg.eigh(quats.T @ quats)
@@ -163,7 +163,7 @@ def calibrate(
         )
     span = hi - lo
     p = np.median(p_open, axis=0)
-    turn = quat_from_mat(mean_rotation(q_open).T @ default_palm_rotation(config.sim_side))
+    turn = quat_from_mat(_mean_rotation(q_open).T @ default_palm_rotation(config.sim_side))
     return Calibration(
         (float(p[0]), float(p[1]), float(p[2])),
         lo + margin * span,
