@@ -121,7 +121,7 @@ def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
     cons_w = np.array([w for w, _ in cons])
     pushed = np.array(log["pushed"])
     rows: dict[str, list[float]] = {
-        k: [] for k in ("mediapipe", "ws", "pipeline", "tick", "scene", "server", "total")
+        k: [] for k in ("mediapipe", "detect", "ws", "pipeline", "tick", "scene", "server", "total")
     }
     for r in recs:
         t_k = float(r["t"]) - float(first["t"])  # the HandFrame's time: the record's, from the first
@@ -136,6 +136,7 @@ def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
             continue
         cap, sent, recv = float(r["capture_ms"]), float(r["sent_ms"]), float(r["received_ms"])
         rows["mediapipe"].append(sent - cap)
+        rows["detect"].append(float(r.get("detect_ms") or float("nan")))
         rows["ws"].append(recv - sent)
         rows["pipeline"].append(pub_w[i] - recv)
         rows["tick"].append(cons_w[j] - pub_w[i])
@@ -177,6 +178,7 @@ def run() -> list[Row]:
     ]
     for k, what in (
         ("mediapipe", "capture -> landmarks sent (MediaPipe in the page)"),
+        ("detect", "of which the model on the frame (the worker's HandLandmarker)"),
         ("ws", "sent -> server callback (websocket)"),
         ("pipeline", "callback -> HandFrame (relay, parse, map, retarget, filter)"),
         ("tick", "HandFrame -> control tick"),

@@ -61,6 +61,13 @@ def _records() -> dict[int, dict[str, Any]]:
     return {int(r["frame"]): r for r in json.loads(LANDMARKS.read_text())["frames"]}
 
 
+def landmark_config() -> Any:
+    """How to read those landmarks: their file's ``labels`` (the page's tracker names the true hand)."""
+    from app.hand.landmarks import LandmarkConfig
+
+    return LandmarkConfig(labels=json.loads(LANDMARKS.read_text()).get("labels", "selfie"))
+
+
 def landmark_record(rec: dict[str, Any], shot: Shot, t_s: float) -> dict[str, Any]:
     """The recorded landmarks of ``rec`` as the shot's transformed image shows them, stamped ``t_s``."""
     if shot.frame == NO_HAND:
@@ -85,13 +92,13 @@ def calibration_shots() -> list[Shot]:
 def calibrated_config() -> Any:
     """The hand configuration the calibration of ``calibration_shots`` gives (as the page would)."""
     from app.hand.calibration import apply_calibration, calibrate
-    from app.hand.landmarks import LandmarkConfig, LandmarkParser
+    from app.hand.landmarks import LandmarkParser
     from app.hand.pipeline import HandConfig
 
     recs = _records()
 
     def samples(frame: int) -> list[Any]:
-        s = LandmarkParser(LandmarkConfig(), strict=False).sample(recs[frame], "calibration", 0.0)
+        s = LandmarkParser(landmark_config(), strict=False).sample(recs[frame], "calibration", 0.0)
         assert s is not None and s.hands, frame
         return [s] * 4  # held still: the same landmarks every frame
 
@@ -103,14 +110,14 @@ def _solve(cfg: Any, rec: dict[str, Any], frame: int, target: np.ndarray, x0: np
     (world, m), by least squares through the landmark pipeline."""
     from scipy.optimize import least_squares
 
-    from app.hand.landmarks import LandmarkConfig, LandmarkParser
+    from app.hand.landmarks import LandmarkParser
     from app.hand.pipeline import pipeline_for
     from app.handover.participant import GRASP_IN_PALM
     from app.transforms import mat_from_quat
 
     def grasp_point(x: np.ndarray) -> np.ndarray:
         shot = Shot(frame, float(x[0]), float(x[1]), float(x[2]))
-        sample = LandmarkParser(LandmarkConfig(), strict=False).sample(
+        sample = LandmarkParser(landmark_config(), strict=False).sample(
             landmark_record(rec, shot, 0.0), "solve"
         )
         assert sample is not None and sample.hands, frame

@@ -1,6 +1,7 @@
 """End to end in a real headless Chromium whose webcam is a real hand video: the participant's own
-webcam, tracked in the page by MediaPipe Hands (served by the study server), is calibrated and drives
-the iCub hand onto the bar the robot holds out in a robot-to-human round.
+webcam, tracked in the page by MediaPipe's HandLandmarker (served by the study server), is calibrated and
+drives the iCub hand onto the bar the robot holds out in a robot-to-human round, where its own grab takes
+the bar.
 
 Chromium plays ``data/recordings/video/hand-video-0-399.mp4`` (a real right hand opening, closing and
 turning) as its camera, as ``tests/handvideo.py`` cuts it: the open hand and the fist for the
@@ -10,12 +11,10 @@ through the page (the input folder's dropdown and buttons, the preview's caption
 and reads the result back from the study's files (``session.json``, ``study.recorder.read_round``),
 never from server state.
 
-Not asserted: that the hand's own grab then takes the bar. A video cannot watch the scene and correct
-itself as a person does; here the page tracks ~2 frames a second (software WebGL), so the hand moves in
-1-2 cm steps, and its per-frame depth (monocular) and finger curl wander by cm and tenths of a radian
-between frames; in 7 runs the curled fingertips or a step bumped the compliant gripper over the release
-threshold (0.05 m/s) before the hand closed: "released into no hand". The same shots replayed headless
-through the same pipeline at 2 frames/s deliver the bar (tests/test_webcam_take.py; a dev check: 12 of 12).
+The round is the hand's own: the robot lets go into the hand the webcam closed on the bar
+("delivered"). The page tracks ~5 frames a second here (MediaPipe's HandLandmarker on the CPU in a
+worker, ~50 ms a frame, the rest waiting on software WebGL); with the legacy GPU tracker it was ~1-2 a
+second, the hand moved in 1-2 cm steps, and in 7 runs the robot let go before the hand closed.
 """
 
 from __future__ import annotations
@@ -120,15 +119,18 @@ def test_own_webcam_moves_the_hand_in_a_recorded_round(tmp_path: Path) -> None:
     finally:
         app.stop()
     # no file came from anywhere but the study server
-    assert requests and all(u.startswith(app.participant_url) for u in requests if u.startswith("http")), [
-        u for u in requests if not u.startswith(app.participant_url)
-    ][:3]
-    assert any("/zerog/vendor/mediapipe-hands/" in u for u in requests)
+    elsewhere = [
+        u for u in requests if not u.startswith(("blob:", "data:")) and not u.startswith(app.participant_url)
+    ]
+    assert requests and not elsewhere, elsewhere[:3]
+    assert any("/zerog/vendor/mediapipe-tasks-vision/" in u for u in requests)
     rounds = sorted((tmp_path / "studies").rglob("round-*.mcap"))
     assert rounds, "no round was recorded"
     (session,) = [json.loads(p.read_text()) for p in (tmp_path / "studies").rglob("session.json")]
     outcome = session["rounds"][0]["attempts"][-1]["outcome"]
-    print("the webcam round:", outcome)  # the grab's success is not asserted: see the module docstring
+    print("the webcam round:", outcome)
+    # the hand's own grab took the bar: the robot let go into it
+    assert outcome["success"] is True and outcome["reason"] == "delivered", outcome
     log = read_round(rounds[-1])
     assert [m["to_state"] for _, m in log["/fsm"]][-1] in ("done", "failed")
     hand = log["/hand"]

@@ -164,6 +164,22 @@ def test_true_labels() -> None:
     assert all(s.hands[0].side == "left" for s in rec.samples)
 
 
+def test_a_header_says_how_its_hands_are_labelled(tmp_path: Path) -> None:
+    # the browser page's tracker (tasks-vision) names the true hand: its stream says "labels": "true"
+    d = load()
+    for f in d["frames"]:
+        f["handedness"] = {"Left": "Right", "Right": "Left"}[f["handedness"]]
+    d["labels"] = "true"
+    p = tmp_path / "true-labels.json"
+    p.write_text(json.dumps(d))
+    rec = read_landmark_recording(p, LandmarkConfig())  # the config's "selfie" is overridden
+    assert all(s.hands[0].side == "right" for s in rec.samples)
+    d["labels"] = "mirror"
+    p.write_text(json.dumps(d))
+    with pytest.raises(TrackError, match="true-labels.json: header 'labels' must be"):
+        read_landmark_recording(p, LandmarkConfig())
+
+
 def test_fixed_position_mode() -> None:
     cfg = HandConfig(landmarks=LandmarkConfig(position="fixed"))
     p = np.array([f.p_world_palm for f in frames_of(VIDEO, cfg)])

@@ -19,7 +19,8 @@ from app.web import WebApp, serve
 from app.web._client import ZerogPageDataMessage
 from app.web._webcam import LANDMARKS_CHANNEL, WEBCAM_CHANNEL, vendor_problem
 
-REC = Path(__file__).resolve().parents[1] / "data" / "recordings" / "landmarks" / "hand-video-mediapipe.json"
+ROOT = Path(__file__).resolve().parents[1]
+REC = ROOT / "data" / "recordings" / "landmarks" / "hand-video-mediapipe.json"
 
 needs_vendor = pytest.mark.skipif(vendor_problem() is not None, reason=str(vendor_problem()))
 
@@ -50,8 +51,33 @@ def app(tmp_path: Path, request: Any) -> Iterator[WebApp]:
 
 def test_serve_refuses_the_browser_webcam_without_mediapipe_files(tmp_path: Path) -> None:
     problem = vendor_problem(tmp_path)
-    assert problem is not None and "hands.js" in problem and "make setup" in problem
+    assert problem is not None and "vision_bundle.mjs" in problem and "make setup" in problem
     assert "\n" not in problem
+
+
+@needs_vendor
+def test_the_installed_tracker_is_the_pinned_one() -> None:
+    """What ``make setup`` put in the vendor folder is Google's model and the pinned npm package."""
+    import hashlib
+    import importlib.util
+
+    from app.web._webcam import VENDOR_DIR
+
+    spec = importlib.util.spec_from_file_location(
+        "install_mediapipe", ROOT / "app/web/client/install_mediapipe.py"
+    )
+    assert spec is not None and spec.loader is not None
+    inst = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(inst)
+    assert inst.installed()
+    model = (VENDOR_DIR / "hand_landmarker.task").read_bytes()
+    assert hashlib.sha256(model).hexdigest() == inst.MODEL_SHA256 and len(model) == 7_819_105
+    package = json.loads((VENDOR_DIR / "package.json").read_text())
+    assert (package["name"], package["version"], package["license"]) == (
+        inst.PACKAGE,
+        inst.VERSION,
+        "Apache-2.0",
+    )
 
 
 @needs_vendor
@@ -74,9 +100,14 @@ def _page_data(c: ProtocolClient, channel: str) -> list[Any]:
     ]
 
 
+#: The page's tracker (tasks-vision) names the true hand; the recording has the legacy selfie label.
+_TRUE_LABEL = {"Left": "Right", "Right": "Left", None: None}
+
+
 def _send_records(c: ProtocolClient, records: list[dict[str, Any]], t0: float) -> None:
     for i, r in enumerate(records):
-        rec = {**r, "t": t0 + i / 30.0, "frame": i, "size": [1280, 720]}
+        rec = {**r, "handedness": _TRUE_LABEL[r.get("handedness")], "t": t0 + i / 30.0, "frame": i}
+        rec["size"] = [1280, 720]
         c.send(ZerogPageDataMessage(LANDMARKS_CHANNEL, json.dumps(rec)))
 
 

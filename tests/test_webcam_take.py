@@ -1,27 +1,27 @@
 """A webcam hand takes the bar in a robot-to-human round, headless: the landmarks the participant's page
 computes on the real hand video's frames (``data/recordings/landmarks/hand-video-mediapipe-web.json``),
 moved as ``tests/handvideo.py`` moves the hand (onto the bar held out, closed there, pulled back),
-calibrated, through the project's landmark pipeline at the page's ~2 tracked frames a second, into a
+calibrated, through the project's landmark pipeline at the page's ~5 tracked frames a second, into a
 real round (contact physics, the FSM, the impedance controller). The hand's own grab takes the bar and
 the robot lets go into it, rigid and compliant."""
 
 from __future__ import annotations
 
 import pytest
-from handvideo import FPS, STILL_OPEN, Shot, calibrated_config, landmark_records, reach_shots
+from handvideo import FPS, STILL_OPEN, Shot, calibrated_config, landmark_config, landmark_records, reach_shots
 
-from app.hand.landmarks import LandmarkConfig, LandmarkParser
+from app.hand.landmarks import LandmarkParser
 from app.hand.pipeline import pipeline_for
 from app.handover.runner import RoundRunner, TrackDriver, run_headless
 
-#: The page tracks about one camera frame in 15 here (software WebGL on 2 busy cores).
-STRIDE = 15
+#: The page tracks about one camera frame in 5-6 here (5.6 frames/s: software WebGL, 2 cores).
+STRIDE = 5
 
 
 def _frames(wait_s: float) -> list:
     """HandFrames of the calibrated webcam: the hand at rest ``wait_s``, then the reach."""
     shots = [Shot(STILL_OPEN)] * int(wait_s * FPS) + reach_shots()
-    parser = LandmarkParser(LandmarkConfig(), strict=False)
+    parser = LandmarkParser(landmark_config(), strict=False)
     pipe = pipeline_for("camera", calibrated_config(), "webcam")
     out = []
     for rec in landmark_records(shots)[::STRIDE]:

@@ -1,6 +1,6 @@
-"""MediaPipe Hands *for the web* on frames of the real hand video: the landmarks a participant's page
-computes for them (the lite model the page runs, in headless Chromium, on the video scaled to the fake
-webcam's 320x180), written as a landmark recording.
+"""MediaPipe's hand tracker *for the web* on frames of the real hand video: the landmarks a participant's
+page computes for them (the HandLandmarker the page runs, in headless Chromium, on the video scaled to
+the fake webcam's 320x180), written as a landmark recording.
 
 ``tests/handvideo.py`` plans where a webcam's hand goes (its frames moved and scaled in the image) on
 these landmarks: the page's own model and image size place a fist 4-6 cm farther from the camera than
@@ -119,14 +119,16 @@ def main() -> None:
     recs = record(frames)
     doc = {
         "source": (
-            "MediaPipe Hands for the web (npm @mediapipe/hands 0.4.1675469240, modelComplexity 0, as the "
-            "participant's page runs it) in headless Chromium (SwiftShader), on frames of "
+            "MediaPipe HandLandmarker for the web (npm @mediapipe/tasks-vision 1.2.3, hand_landmarker.task "
+            "float16/1, CPU, in a worker, as the participant's page runs it) in headless Chromium, on "
+            "frames of "
             "data/recordings/video/hand-video-0-399.mp4 scaled to 320x180 (the fake webcam of "
             "tests/test_e2e_webcam.py), each held still for 3.5 s between empty images; per frame the "
             "median of its records (tools/web_landmarks.py)"
         ),
         "fps": 30.0,
         "image_size": [320, 180],
+        "labels": "true",
         "landmark_order": "MediaPipe 21: 0 wrist, 1-4 thumb CMC/MCP/IP/TIP, 5-8 index MCP/PIP/DIP/TIP, "
         "9-12 middle, 13-16 ring, 17-20 pinky",
         "frames": recs,

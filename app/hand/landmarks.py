@@ -13,7 +13,7 @@ about the hand's approximate centre. A record without a hand has ``handedness``/
 Layouts: a JSON object ``{header fields..., "frames": [records]}``, a JSON list of records, or an NDJSON
 stream whose first line may be a header ``{"format": "zerog-handover.landmarks", "version": 1,
 "image_size": [w, h], "mirrored": false, "fps": 30}``. Every header field is optional
-(``landmark_order``, ``image_size``, ``fps``, ``mirrored``, ``source``); a record's time is ``t``
+(``landmark_order``, ``image_size``, ``fps``, ``mirrored``, ``labels``, ``source``); a record's time is ``t``
 (seconds) or, without it, ``frame`` / fps. Where a field is missing the reader falls back as
 ``FALLBACKS`` says and counts it (``LandmarkParser.derived``, shown by ``handover track info``).
 
@@ -25,8 +25,10 @@ over 0.3 m, zero-length bones) are dropped as tracking artefacts, the reason kep
 Camera frame (MediaPipe's, checked on the real recording): x image right, y image down, z away from
 the camera; right-handed, so an unmirrored image of a right hand gives right-hand geometry. The legacy
 API assumes a mirrored selfie image and labels that right hand "Left": with ``labels="selfie"`` the
-hand's side is the opposite of its label. ``image_mirrored`` says the frames fed to MediaPipe were
-mirrored: the landmarks are then flipped back (x -> -x) so the geometry is the real hand's.
+hand's side is the opposite of its label; MediaPipe Tasks' HandLandmarker (the browser page's) labels
+it "Right": ``labels="true"`` (a stream header's ``labels`` overrides the config). ``image_mirrored``
+says the frames fed to MediaPipe were mirrored: the landmarks are then flipped back (x -> -x) so the
+geometry is the real hand's.
 
 Position (MediaPipe gives none in metres), ``position``:
 - "image": pinhole camera with horizontal field of view ``hfov_deg``: the translation that projects
@@ -64,7 +66,7 @@ __all__ = [
 ]
 
 LANDMARK_FORMAT = "zerog-handover.landmarks"
-HEADER_FIELDS = ("format", "version", "landmark_order", "image_size", "fps", "mirrored", "source")
+HEADER_FIELDS = ("format", "version", "landmark_order", "image_size", "fps", "mirrored", "labels", "source")
 # Fallbacks the reader may take, by the key ``derived`` counts them under: what each one does.
 FALLBACKS: dict[str, str] = {
     "landmark_order": "not in the header: MediaPipe's 21-landmark hand order (0 wrist, 1-4 thumb, "
@@ -182,13 +184,14 @@ class LandmarkParser:
     fps: float | None = None
     aspect: float | None = None
     mirrored: bool | None = None
+    labels: Literal["selfie", "true"] | None = None
     derived: collections.Counter[str] = field(default_factory=collections.Counter)
     _t0: float | None = None
     _last: float | None = None
     _index: int = 0
 
     def header(self, rec: dict[str, Any]) -> None:
-        """Take image size, fps and mirroring from a stream header (they override the config)."""
+        """Take image size, fps, mirroring and labels from a stream header (they override the config)."""
         size = rec.get("image_size")
         if (
             isinstance(size, list)
@@ -201,6 +204,8 @@ class LandmarkParser:
             self.fps = float(fps)
         if isinstance(rec.get("mirrored"), bool):
             self.mirrored = rec["mirrored"]
+        if rec.get("labels") in ("selfie", "true"):
+            self.labels = rec["labels"]
 
     def time_of(self, rec: dict[str, Any], where: str) -> float:
         """A record's time in seconds: ``t``, else ``frame`` / fps (TrackError when neither works)."""
@@ -283,7 +288,7 @@ class LandmarkParser:
         side: Side | None = None
         if isinstance(label, str):
             lab: Side = "left" if label.lower() == "left" else "right"
-            side = other_side(lab) if self.config.labels == "selfie" else lab
+            side = other_side(lab) if (self.labels or self.config.labels) == "selfie" else lab
         else:
             self.derived["handedness"] += 1
         if self.config.image_mirrored if self.mirrored is None else self.mirrored:
@@ -350,6 +355,10 @@ def _check_header(rec: dict[str, Any], where: str) -> None:
         raise TrackError(f"{where}: header format {rec.get('format')!r} is not {LANDMARK_FORMAT!r}")
     if rec.get("format") == LANDMARK_FORMAT and rec.get("version", 1) != 1:
         raise TrackError(f"{where}: unknown landmark stream version {rec.get('version')!r}")
+    if rec.get("labels") not in (None, "selfie", "true"):
+        raise TrackError(
+            f'{where}: header \'labels\' must be "selfie" or "true", got {_show(rec.get("labels"))}'
+        )
 
 
 def _null_times(entries: list[tuple[str, object]], parser: LandmarkParser) -> list[float | None]:

@@ -1,8 +1,10 @@
 """The participant's own webcam, tracked in their browser (``static/webcam.js``), as the hand input.
 
-The page runs MediaPipe Hands (npm ``@mediapipe/hands``, installed by ``make setup`` into
-``static/vendor/mediapipe-hands/`` and served by the study server: no CDN) and sends only the 21
-landmarks of each frame on the page channel ``zerog/landmarks``; the video never leaves the browser.
+The page runs MediaPipe's HandLandmarker on the CPU in a worker (npm ``@mediapipe/tasks-vision`` and
+Google's ``hand_landmarker.task``, installed by ``make setup`` into ``static/vendor/mediapipe-tasks-vision/``
+and served by the study server: no CDN) and sends only the 21 landmarks of each frame on the page
+channel ``zerog/landmarks``; the video never leaves the browser. Its handedness names the true hand of
+the unmirrored image (the stream header says ``"labels": "true"``).
 
 Here one :class:`BrowserWebcam` per participant view relays those records, as NDJSON lines with a
 stream header, to a :class:`~app.hand.landmark_socket.LandmarkSocketSource` that the session's run
@@ -53,19 +55,18 @@ MODULE = "webcam.js"
 WEBCAM_CHANNEL = "zerog/webcam"
 LANDMARKS_CHANNEL = "zerog/landmarks"
 STATUS_CHANNEL = "zerog/webcam-status"
-#: MediaPipe Hands for the web, from the npm registry (``make setup`` installs it here).
-VENDOR_DIR = STATIC_DIR / "vendor" / "mediapipe-hands"
+#: MediaPipe's tracker for the web and its model (``make setup`` installs them here:
+#: ``app/web/client/install_mediapipe.py``), and the page's worker that runs it.
+VENDOR_DIR = STATIC_DIR / "vendor" / "mediapipe-tasks-vision"
 VENDOR_FILES = (
-    "hands.js",
-    "hands.binarypb",
-    "hand_landmark_lite.tflite",
-    "hands_solution_packed_assets.data",
-    "hands_solution_packed_assets_loader.js",
-    "hands_solution_simd_wasm_bin.js",
-    "hands_solution_simd_wasm_bin.wasm",
-    "hands_solution_wasm_bin.js",
-    "hands_solution_wasm_bin.wasm",
+    "vision_bundle.mjs",
+    "wasm/vision_wasm_module_internal.js",
+    "wasm/vision_wasm_module_internal.wasm",
+    "hand_landmarker.task",
 )
+WORKER = "webcam_worker.js"
+#: The page's landmarks name the true hand (tasks-vision on unmirrored frames), not the selfie label.
+PAGE_LANDMARKS = LandmarkConfig(labels="true")
 #: The fields of a page record the landmark parser reads (the rest is the page's timing).
 _RECORD_FIELDS = ("frame", "t", "handedness", "image", "world")
 _MAX_QUEUE = 64
@@ -81,7 +82,7 @@ def vendor_problem(vendor_dir: Path = VENDOR_DIR) -> str | None:
     if not missing:
         return None
     return (
-        f"the browser webcam needs MediaPipe Hands' files in {vendor_dir} (missing {missing[0]}"
+        f"the browser webcam needs MediaPipe's hand tracker in {vendor_dir} (missing {missing[0]}"
         + (f" and {len(missing) - 1} more" if len(missing) > 1 else "")
         + "): run make setup"
     )
@@ -179,7 +180,7 @@ class BrowserWebcam:
             if (el >= window_s and n >= min_frames) or el >= max_s:
                 break
         self.on_record = None
-        parser = LandmarkParser(LandmarkConfig(), strict=False)
+        parser = LandmarkParser(PAGE_LANDMARKS, strict=False)
         out = []
         for i, rec in enumerate(list(got)):
             try:
@@ -291,7 +292,8 @@ class BrowserWebcam:
                         "format": LANDMARK_FORMAT,
                         "version": 1,
                         "mirrored": False,
-                        "source": "browser webcam (MediaPipe Hands for the web)",
+                        "labels": PAGE_LANDMARKS.labels,
+                        "source": "browser webcam (MediaPipe HandLandmarker for the web)",
                     }
                     if size is not None:
                         header["image_size"] = size

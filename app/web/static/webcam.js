@@ -1,39 +1,24 @@
-// The participant's own webcam as the hand input: MediaPipe Hands (npm @mediapipe/hands, served by
-// the study server from ./vendor/mediapipe-hands/, never a CDN) runs in this page; only the 21
-// landmarks of each frame go to the server, on the page channel "zerog/landmarks". The video never
-// leaves the browser: it is drawn only into the small preview in the page's corner.
+// The participant's own webcam as the hand input: MediaPipe's HandLandmarker (npm
+// @mediapipe/tasks-vision and Google's hand_landmarker.task, installed by `make setup` into
+// ./vendor/mediapipe-tasks-vision/ and served by the study server, never a CDN) runs in a worker of this
+// page (webcam_worker.js, on the CPU); only the 21 landmarks of each frame go to the server, on the page
+// channel "zerog/landmarks". The video never leaves the browser: it is drawn only into the small
+// preview in the page's corner.
 //
 // Channels (app/web/_webcam.py is the Python side):
 //   server -> page "zerog/webcam": {run: true, calibrate_text?: string} starts the camera and the
 //     tracker (once; later messages only change the preview's caption); {run: false} stops both.
 //   page -> server "zerog/landmarks": one record per processed camera frame, in the landmark record
-//     format of app/hand/landmarks.py: {frame, t, handedness, image, world, size, capture_ms, sent_ms}
-//     (t: the frame's capture time in s on the page clock; *_ms: epoch ms, for the latency bench).
+//     format of app/hand/landmarks.py: {frame, t, handedness, image, world, size, capture_ms, sent_ms,
+//     detect_ms} (t: the frame's capture time in s on the page clock; handedness: the true hand, see
+//     the worker; *_ms: epoch ms, for the latency bench; detect_ms: the model's own time).
 //   page -> server "zerog/webcam-status": {state: "starting" | "running" | "error", error, fps}.
 
-const VENDOR = "vendor/mediapipe-hands/";
+const VENDOR = "vendor/mediapipe-tasks-vision/";
 const BONES = [
   [0, 1], [1, 2], [2, 3], [3, 4], [0, 5], [5, 6], [6, 7], [7, 8], [5, 9], [9, 10], [10, 11],
   [11, 12], [9, 13], [13, 14], [14, 15], [15, 16], [13, 17], [17, 18], [18, 19], [19, 20], [0, 17],
 ];
-
-function loadScript(url) {
-  return new Promise((resolve, reject) => {
-    const s = document.createElement("script");
-    s.src = url;
-    s.onload = () => resolve();
-    s.onerror = () => reject(new Error(`cannot load ${url}`));
-    document.head.appendChild(s);
-  });
-}
-
-function round4(v) {
-  return Math.round(v * 1e5) / 1e5;
-}
-
-function points(list) {
-  return list.map((p) => [round4(p.x), round4(p.y), round4(p.z)]);
-}
 
 class Preview {
   constructor() {
@@ -74,12 +59,12 @@ class Preview {
       c.lineWidth = 2;
       c.beginPath();
       for (const [a, b] of BONES) {
-        c.moveTo(landmarks[a].x * w, landmarks[a].y * h);
-        c.lineTo(landmarks[b].x * w, landmarks[b].y * h);
+        c.moveTo(landmarks[a][0] * w, landmarks[a][1] * h);
+        c.lineTo(landmarks[b][0] * w, landmarks[b][1] * h);
       }
       c.stroke();
       c.fillStyle = "#ffffff";
-      for (const p of landmarks) c.fillRect(p.x * w - 1.5, p.y * h - 1.5, 3, 3);
+      for (const p of landmarks) c.fillRect(p[0] * w - 1.5, p[1] * h - 1.5, 3, 3);
     }
     c.restore();
   }
@@ -110,36 +95,40 @@ async function run(api, state) {
     video.srcObject = state.stream;
     await video.play();
     state.video = video;
-    if (typeof window.Hands !== "function") await loadScript(api.url(VENDOR + "hands.js"));
-    const hands = new window.Hands({ locateFile: (f) => api.url(VENDOR + f) });
-    hands.setOptions({
-      maxNumHands: 1,
-      modelComplexity: 0,
-      minDetectionConfidence: 0.5,
-      minTrackingConfidence: 0.5,
-      selfieMode: false, // unmirrored frames: app/hand/landmarks.py labels="selfie" expects this
+    const worker = new Worker(api.url("webcam_worker.js"), { type: "module" });
+    state.worker = worker;
+    const absolute = (path) => new URL(api.url(path), location.href).href;
+    await new Promise((resolve, reject) => {
+      worker.onerror = (e) => reject(new Error(`the hand tracker did not start: ${e.message ?? e}`));
+      worker.onmessage = (e) => (e.data.ready ? resolve() : reject(new Error(e.data.error)));
+      worker.postMessage({
+        init: {
+          bundle: absolute(VENDOR + "vision_bundle.mjs"),
+          wasm: absolute(VENDOR + "wasm"),
+          model: absolute(VENDOR + "hand_landmarker.task"),
+        },
+      });
     });
-    let pending = null; // {capture_ms, t} of the frame being processed
+    status("running");
     let count = 0;
     let since = performance.now();
-    hands.onResults((r) => {
-      if (state.stop || pending === null || state.preview === null) return;
-      const lm = r.multiHandLandmarks && r.multiHandLandmarks[0];
-      const wl = r.multiHandWorldLandmarks && r.multiHandWorldLandmarks[0];
-      const hd = r.multiHandedness && r.multiHandedness[0];
+    const onResult = (res) => {
+      if (state.stop || state.preview === null) return;
+      const hand = res.hand;
       const rec = {
         frame: state.frame++,
-        t: pending.t,
-        handedness: lm && wl && hd ? hd.label : null,
-        image: lm && wl ? points(lm) : null,
-        world: lm && wl ? points(wl) : null,
+        t: (res.capture_ms - performance.timeOrigin) / 1000,
+        handedness: hand ? hand.handedness : null,
+        image: hand ? hand.image : null,
+        world: hand ? hand.world : null,
         size: [video.videoWidth, video.videoHeight],
-        capture_ms: pending.capture_ms,
+        capture_ms: res.capture_ms,
         sent_ms: performance.timeOrigin + performance.now(),
+        detect_ms: res.detect_ms,
       };
       api.send("zerog/landmarks", rec);
-      state.preview.draw(video, lm && wl ? lm : null);
-      const caption = lm && wl ? "Hand tracked" : "No hand in view";
+      state.preview.draw(video, hand ? hand.image : null);
+      const caption = hand ? "Hand tracked" : "No hand in view";
       state.preview.caption.textContent = state.caption ? `${caption} \u00b7 ${state.caption}` : caption;
       count++;
       const now = performance.now();
@@ -148,25 +137,39 @@ async function run(api, state) {
         count = 0;
         since = now;
       }
-    });
-    await hands.initialize();
-    status("running");
+    };
+    // the newest frame the page shows, then the tracker on it, one at a time (a slow machine drops
+    // frames). Measured here (software WebGL, the scene drawing 1-2 frames/s): camera VideoFrames
+    // handed to the worker straight from a MediaStreamTrackProcessor wait on the GPU process behind the
+    // scene (0.4-0.65 s a frame, of which the model ~50 ms); this path, 0.23-0.3 s.
+    // Frames are grabbed back to back (at most the camera's 30/s), not paced by the page's rendering:
+    // video-frame callbacks come with the page's frames, 1-2 a second under software WebGL (no GPU),
+    // which held tracking to 3 frames/s (5.6 back to back). A frame's capture time is the newest
+    // callback's: exact at a GPU's 60 frames/s, on a page that slow older than the frame grabbed.
+    let latest = performance.timeOrigin + performance.now();
+    let presented = -1;
+    const watch = (now, meta) => {
+      latest = performance.timeOrigin + (meta.captureTime ?? meta.expectedDisplayTime ?? now);
+      presented = meta.presentedFrames;
+      if (!state.stop) video.requestVideoFrameCallback(watch);
+    };
+    const paced = typeof video.requestVideoFrameCallback !== "function";
+    if (!paced) video.requestVideoFrameCallback(watch);
+    let lastGrab = 0;
     while (!state.stop) {
-      // the newest camera frame, then MediaPipe on it (one at a time: a slow machine drops frames)
-      const capture_ms = await new Promise((resolve) => {
-        if (typeof video.requestVideoFrameCallback === "function") {
-          video.requestVideoFrameCallback((now, meta) =>
-            resolve(performance.timeOrigin + (meta.captureTime ?? meta.expectedDisplayTime ?? now)),
-          );
-        } else {
-          requestAnimationFrame(() => resolve(performance.timeOrigin + performance.now()));
-        }
-      });
+      if (paced) await new Promise((resolve) => requestAnimationFrame(resolve));
+      const wait = 30 - (performance.now() - lastGrab); // at most the camera's rate
+      if (wait > 0) await new Promise((resolve) => setTimeout(resolve, wait));
       if (state.stop) break;
-      pending = { capture_ms, t: (capture_ms - performance.timeOrigin) / 1000 };
-      await hands.send({ image: video });
+      lastGrab = performance.now();
+      const capture_ms = paced ? performance.timeOrigin + lastGrab : latest;
+      const bitmap = await createImageBitmap(video);
+      const res = await new Promise((resolve) => {
+        worker.onmessage = (e) => resolve(e.data);
+        worker.postMessage({ bitmap }, [bitmap]);
+      });
+      onResult({ ...res, capture_ms });
     }
-    await hands.close();
   } catch (err) {
     console.error("zerog webcam:", err);
     if (state.preview)
@@ -178,6 +181,8 @@ async function run(api, state) {
 function stop(state) {
   state.stop = true;
   if (state.stream) for (const t of state.stream.getTracks()) t.stop();
+  if (state.worker) state.worker.terminate();
+  state.worker = null;
   if (state.preview) state.preview.remove();
   state.preview = null;
 }
