@@ -5,7 +5,12 @@ A real headless Chromium plays the real hand video (``data/recordings/video/hand
 practice) relays its landmarks into the landmark pipeline. All clocks are this machine's wall clock
 (browser and server run here), in ms. Per camera frame k:
 
-- capture: the frame's capture time in the page (``requestVideoFrameCallback``'s ``captureTime``);
+- capture: the frame's capture time in the page: the newest ``requestVideoFrameCallback``'s
+  ``captureTime`` when the page took the frame. Those callbacks come with the page's own frames (1-2
+  a second here under software WebGL, 60 with a GPU), so here it is older than the frame taken: an
+  upper bound;
+- grabbed: when the page took the frame from the video (``createImageBitmap``): the frame is then at
+  most one camera frame (33 ms) old, so grabbed -> scene is a lower bound, within 33 ms of the truth;
 - sent: MediaPipe's result for it went onto the websocket (page);
 - received: the server's page-message callback got it;
 - published: the landmark source published its HandFrame (pipeline: parse, map, retarget, filter);
@@ -13,10 +18,9 @@ practice) relays its landmarks into the landmark pipeline. All clocks are this m
 - scene: the participant view's next scene push after that tick (the websocket send; the browser's
   render adds up to one of its frames).
 
-Rows: p50/p90 of capture -> scene (the issue's goal: p50 < 100 ms) and of each step; the ratio of
-capture -> scene to the in-page MediaPipe step (capture -> sent) of the same frames; the page's
-tracking rate. Under SwiftShader on this shared 2-core machine MediaPipe dominates (seconds a frame,
-not tens of ms); the server's own share is the rest.
+Rows: p50/p90 of capture -> scene and grabbed -> scene (the issue's goal: p50 < 100 ms) and of each
+step; the ratio of capture -> scene to the in-page MediaPipe step (capture -> sent) of the same
+frames; the page's tracking rate.
 """
 
 from __future__ import annotations
@@ -121,7 +125,8 @@ def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
     cons_w = np.array([w for w, _ in cons])
     pushed = np.array(log["pushed"])
     rows: dict[str, list[float]] = {
-        k: [] for k in ("mediapipe", "detect", "ws", "pipeline", "tick", "scene", "server", "total")
+        k: []
+        for k in ("mediapipe", "grabbed", "detect", "ws", "pipeline", "tick", "scene", "server", "total")
     }
     for r in recs:
         t_k = float(r["t"]) - float(first["t"])  # the HandFrame's time: the record's, from the first
@@ -137,6 +142,7 @@ def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
         cap, sent, recv = float(r["capture_ms"]), float(r["sent_ms"]), float(r["received_ms"])
         rows["mediapipe"].append(sent - cap)
         rows["detect"].append(float(r.get("detect_ms") or float("nan")))
+        rows["grabbed"].append(pushed[k] - float(r.get("grab_ms") or float("nan")))
         rows["ws"].append(recv - sent)
         rows["pipeline"].append(pub_w[i] - recv)
         rows["tick"].append(cons_w[j] - pub_w[i])
@@ -166,6 +172,21 @@ def run() -> list[Row]:
             "p50 < 100 ms",
         ),
         Row("webcam", "camera frame -> scene update p90", float(np.percentile(tot, 90)), "ms"),
+        Row(
+            "webcam",
+            "frame taken from the video -> scene update p50 (true latency is at most 33 ms more)",
+            float(np.percentile(m["grabbed"], 50)),
+            "ms",
+            float(np.percentile(m["grabbed"], 50)) / float(np.percentile(tot, 50)),
+            "camera frame -> scene p50",
+            "p50 < 100 ms",
+        ),
+        Row(
+            "webcam",
+            "frame taken from the video -> scene update p90",
+            float(np.percentile(m["grabbed"], 90)),
+            "ms",
+        ),
         Row(
             "webcam",
             "landmarks sent -> scene update p50 (everything but MediaPipe)",

@@ -3,6 +3,7 @@ recording, and the landmark socket taking it from a stream header (over a real T
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
 from pathlib import Path
@@ -80,7 +81,9 @@ def test_calibration_turns_the_hand_held_up_into_the_hand_held_out() -> None:
     anchor = cfg.camera_anchor
     obs = [anchor.observation(s.hands[0]) for s in (open_hand[0], fist[-1])]
     raw = [retarget(o, "right", RetargetConfig()) for o in obs]
-    cooked = [retarget(o, "right", cfg.retarget) for o in obs]
+    # (without the closing artefact's correction, which moves the fist's palm on purpose)
+    unshifted = dataclasses.replace(cfg.retarget, fist_shift_m=(0.0, 0.0, 0.0))
+    cooked = [retarget(o, "right", unshifted) for o in obs]
     assert all(r is not None for r in raw + cooked)
     R0, R1 = (r.R_world_palm for r in raw)  # type: ignore[union-attr]
     C0, C1 = (r.R_world_palm for r in cooked)  # type: ignore[union-attr]
@@ -132,6 +135,42 @@ def test_calibration_opens_the_relaxed_open_hand_flat_and_keeps_the_fist() -> No
         RetargetConfig(finger_open_rad=cal.finger_open_rad)
     with pytest.raises(ValueError, match="finger_fist_rad"):
         RetargetConfig(finger_open_rad=cal.finger_open_rad, finger_fist_rad=(0.0,) * 3)
+
+
+def test_closing_the_hand_in_place_keeps_the_simulated_hand_in_place() -> None:
+    """A monocular camera reads a fist farther away than the open hand held in the same place (the
+    video's hand closing in place, frames 243-262, reads ~20 cm back): the calibration measures that
+    shift between its two poses and takes it back in proportion to the curl."""
+    open_hand, fist, _ = _poses()
+    cal = calibrate(open_hand, fist)
+    assert cal.fist_curl_rad is not None and float(np.linalg.norm(cal.fist_shift_m)) > 0.05
+    cfg = apply_calibration(HandConfig(), cal)
+    plain = dataclasses.replace(cfg, retarget=dataclasses.replace(cfg.retarget, fist_shift_m=(0.0, 0.0, 0.0)))
+    travel = {}
+    for name, c in (("plain", plain), ("corrected", cfg)):
+        pipe = pipeline_for("camera", c, name)
+        frames = [(s.index, pipe.process(s)) for s in read_landmark_recording(REC).samples]
+        closing = [f for i, f in frames if 243 <= i <= 262]
+        assert closing[0].grab < 0.5 < closing[-1].grab  # it does close
+        travel[name] = float(np.linalg.norm(closing[-1].p_world_palm - closing[0].p_world_palm))
+    assert travel["plain"] > 0.15, travel
+    assert travel["corrected"] < 0.55 * travel["plain"], travel
+    # and a hand that moved between the poses is asked to try again
+    moved = [
+        dataclasses.replace(
+            s,
+            hands=(
+                dataclasses.replace(
+                    s.hands[0],
+                    p_palm=s.hands[0].p_palm + [0, 0, 0.5],
+                    keypoints=s.hands[0].keypoints + [0, 0, 0.5],
+                ),
+            ),
+        )
+        for s in fist
+    ]
+    with pytest.raises(CalibrationError, match="keep it in place"):
+        calibrate(open_hand, moved)
 
 
 def test_calibration_refuses_too_few_frames_or_no_fist() -> None:

@@ -17,7 +17,11 @@ From the camera landmarks of the two poses (DeviceSamples in the camera frame, m
   simulated one about the same world axes;
 - the fingers' range: the two poses' median iCub joints (``RetargetConfig.finger_open_rad`` /
   ``finger_fist_rad``): this participant's relaxed open hand opens the iCub hand flat, their fist closes
-  it as far as their fist does.
+  it as far as their fist does;
+- the closing artefact: the fist is held where the open hand was, yet a monocular camera reads it
+  elsewhere (on the real video 23 cm farther away); that shift (world frame) and the two poses' curls
+  become ``RetargetConfig.fist_shift_m`` / ``fist_curl_rad``, so that closing the hand in place keeps
+  the simulated hand in place (a shift over ``MAX_FIST_SHIFT_M`` is a hand that moved: try again).
 The scale stays the anchor's (monocular depth is approximate: ``app.hand.landmarks``).
 """
 
@@ -34,7 +38,7 @@ from app.hand.frame import N_FINGER_JOINTS
 from app.hand.mapping import mirror_observation
 from app.hand.observation import DeviceSample, other_side
 from app.hand.pipeline import HandConfig, default_palm_rotation
-from app.hand.retarget import retarget
+from app.hand.retarget import MAX_FIST_SHIFT_M, retarget
 from app.transforms import mat_from_quat, quat_from_mat
 
 __all__ = ["Calibration", "CalibrationError", "apply_calibration", "calibrate"]
@@ -66,6 +70,8 @@ class Calibration:
     palm_turn_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     finger_open_rad: tuple[float, ...] | None = None
     finger_fist_rad: tuple[float, ...] | None = None
+    fist_shift_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fist_curl_rad: tuple[float, float] | None = None
 
     def as_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -83,6 +89,9 @@ class Calibration:
             fo, ff = d.get("finger_open_rad"), d.get("finger_fist_rad")
             fo = None if fo is None else tuple(float(v) for v in fo)
             ff = None if ff is None else tuple(float(v) for v in ff)
+            shift = tuple(float(v) for v in d.get("fist_shift_m", (0.0, 0.0, 0.0)))
+            fc = d.get("fist_curl_rad")
+            fc = None if fc is None else tuple(float(v) for v in fc)
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"calibration: bad or missing field ({exc})") from None
         if len(p) != 3 or not all(np.isfinite(p)) or not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
@@ -95,19 +104,29 @@ class Calibration:
             raise ValueError(
                 f"calibration: finger_open_rad, finger_fist_rad: not {N_FINGER_JOINTS} angles each"
             )
-        return Calibration((p[0], p[1], p[2]), lo, hi, n_open, n_fist, (q[0], q[1], q[2], q[3]), fo, ff)
+        if len(shift) != 3 or not all(np.isfinite(shift)) or max(abs(v) for v in shift) > MAX_FIST_SHIFT_M:
+            raise ValueError(
+                f"calibration: fist_shift_m {shift} is not 3 numbers within {MAX_FIST_SHIFT_M} m"
+            )
+        if fc is not None and not (len(fc) == 2 and all(np.isfinite(fc)) and fc[0] < fc[1]):
+            raise ValueError(f"calibration: fist_curl_rad {fc} is not (open, fist) curls, open < fist")
+        return Calibration(
+            (p[0], p[1], p[2]), lo, hi, n_open, n_fist, (q[0], q[1], q[2], q[3]), fo, ff,
+            (shift[0], shift[1], shift[2]), None if fc is None else (fc[0], fc[1]),
+        )  # fmt: skip
 
 
 def _curls(
     samples: Sequence[DeviceSample], config: HandConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Palm positions (camera frame, m), finger curls (rad), untuned palm orientations (world, wxyz,
-    mirrored as the pipeline mirrors) and unmapped iCub finger joints (rad) of the samples' first hand."""
+    mirrored as the pipeline mirrors), unmapped iCub finger joints (rad) and iCub palm positions
+    (world, m, under ``config``'s anchor) of the samples' first hand."""
     anchor = config.camera_anchor
     plain = dataclasses.replace(
         config.retarget, palm_turn_wxyz=(1.0, 0.0, 0.0, 0.0), finger_open_rad=None, finger_fist_rad=None
     )
-    palms, curls, quats, fingers = [], [], [], []
+    palms, curls, quats, fingers, worlds = [], [], [], [], []
     for s in samples:
         if not s.hands or s.hands[0].keypoints is None:
             continue
@@ -125,11 +144,13 @@ def _curls(
         curls.append(float(r.fingers[5:].sum()) / 3.0)
         quats.append(quat_from_mat(r.R_world_palm))
         fingers.append(r.fingers)
+        worlds.append(r.p_world_palm)
     return (
         np.array(palms, dtype=float).reshape(-1, 3),
         np.array(curls, dtype=float),
         np.array(quats, dtype=float).reshape(-1, 4),
         np.array(fingers, dtype=float).reshape(-1, N_FINGER_JOINTS),
+        np.array(worlds, dtype=float).reshape(-1, 3),
     )
 
 
@@ -150,8 +171,8 @@ def calibrate(
     """The calibration of one participant and camera (module docstring); CalibrationError if the hand
     was not seen often enough in a pose, or the fist is not more curled than the open hand."""
     config = config or HandConfig()
-    p_open, c_open, q_open, f_open = _curls(open_hand, config)
-    _, c_fist, _, f_fist = _curls(fist, config)
+    p_open, c_open, q_open, f_open, w_open = _curls(open_hand, config)
+    _, c_fist, _, f_fist, w_fist = _curls(fist, config)
     if len(c_open) < MIN_FRAMES:
         raise CalibrationError("Your open hand was not seen well enough. Please try again.")
     if len(c_fist) < MIN_FRAMES:
@@ -164,6 +185,12 @@ def calibrate(
     span = hi - lo
     p = np.median(p_open, axis=0)
     turn = quat_from_mat(_mean_rotation(q_open).T @ default_palm_rotation(config.sim_side))
+    # the fist held where the open hand was reads elsewhere (monocular depth): that is the artefact
+    shift = np.median(w_fist, axis=0) - np.median(w_open, axis=0)
+    if float(np.abs(shift).max()) > MAX_FIST_SHIFT_M:
+        raise CalibrationError(
+            "Your hand moved while making the fist. Please keep it in place and try again."
+        )
     return Calibration(
         (float(p[0]), float(p[1]), float(p[2])),
         lo + margin * span,
@@ -173,6 +200,8 @@ def calibrate(
         (float(turn[0]), float(turn[1]), float(turn[2]), float(turn[3])),
         tuple(float(v) for v in np.median(f_open, axis=0)),
         tuple(float(v) for v in np.median(f_fist, axis=0)),
+        (float(shift[0]), float(shift[1]), float(shift[2])),
+        (lo, hi),
     )
 
 
@@ -191,5 +220,7 @@ def apply_calibration(config: HandConfig, cal: Calibration) -> HandConfig:
             palm_turn_wxyz=cal.palm_turn_wxyz,
             finger_open_rad=cal.finger_open_rad,
             finger_fist_rad=cal.finger_fist_rad,
+            fist_shift_m=cal.fist_shift_m,
+            fist_curl_rad=cal.fist_curl_rad,
         ),
     )

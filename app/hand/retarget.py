@@ -43,6 +43,7 @@ from app.transforms import F64, mat_from_quat
 __all__ = [
     "ICUB_LOWER",
     "ICUB_UPPER",
+    "MAX_FIST_SHIFT_M",
     "PINCH_POSTURE",
     "POWER_POSTURE",
     "RetargetConfig",
@@ -77,6 +78,10 @@ PINCH_POSTURE: tuple[float, ...] = (1.2, -0.9, 0.7, 0.5, 0.0, 0.9, 0.9, 0.0, 0.0
 _I_META, _I_ROT, _I_TPROX, _I_TDIST, _I_ABD = 0, 1, 2, 3, 4
 
 
+#: The largest closing artefact a calibration may correct (m): more is a hand that moved between poses.
+MAX_FIST_SHIFT_M = 0.4
+
+
 @dataclass(frozen=True)
 class RetargetConfig:
     """How a human hand becomes iCub palm pose and joints. Lengths in metres, angles in radians.
@@ -109,6 +114,12 @@ class RetargetConfig:
         iCub's, from its lower limit (straight) to the fist's angle: a relaxed open hand (whose
         fingers curl ~1 rad) opens the iCub hand flat, so that it can come around the bar without its
         fingertips pushing it. The grab still follows the unmapped curl.
+    fist_shift_m, fist_curl_rad: a monocular camera's position artefact of closing the hand (world
+        frame, m): where the fist held in place reads, less where the open hand did, and the mean curls
+        (rad) of that open hand and fist. Set (by a webcam calibration), the palm is moved back by
+        ``u * fist_shift_m``, u the curl's fraction from the open hand to the fist (clipped to 0..1):
+        on the real video a hand closing in place read 23 cm farther from the camera, which would yank
+        the simulated hand off the bar as the participant closes it.
     """
 
     knuckle_offset_palm: tuple[float, float, float] = (0.011, 0.0, 0.004)
@@ -131,6 +142,8 @@ class RetargetConfig:
     palm_turn_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     finger_open_rad: tuple[float, ...] | None = None
     finger_fist_rad: tuple[float, ...] | None = None
+    fist_shift_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fist_curl_rad: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.orientation not in ("device", "keypoints"):
@@ -172,6 +185,26 @@ class RetargetConfig:
                 ):
                     raise ValueError(f"RetargetConfig.{name} must be {N_FINGER_JOINTS} finite angles (rad)")
                 object.__setattr__(self, name, tuple(float(x) for x in angles))
+        if len(self.fist_shift_m) != 3 or not all(
+            isinstance(v, int | float) and math.isfinite(v) and abs(v) <= MAX_FIST_SHIFT_M
+            for v in self.fist_shift_m
+        ):
+            raise ValueError(
+                f"RetargetConfig.fist_shift_m must be 3 finite numbers within {MAX_FIST_SHIFT_M} m, "
+                f"got {self.fist_shift_m!r}"
+            )
+        object.__setattr__(self, "fist_shift_m", tuple(float(v) for v in self.fist_shift_m))
+        fc = self.fist_curl_rad
+        if fc is not None:
+            if not (
+                len(fc) == 2
+                and all(isinstance(v, int | float) and math.isfinite(v) for v in fc)
+                and fc[0] < fc[1]
+            ):
+                raise ValueError(
+                    f"RetargetConfig.fist_curl_rad must be (open, fist) curls, open < fist, got {fc!r}"
+                )
+            object.__setattr__(self, "fist_curl_rad", (float(fc[0]), float(fc[1])))
         if not (0.0 < self.sphere_closed_m < self.sphere_open_m):
             raise ValueError("RetargetConfig needs 0 < sphere_closed_m < sphere_open_m")
         if not (0.0 < self.pinch_closed_m < self.pinch_open_m):
@@ -397,6 +430,11 @@ def retarget(obs: HandObservation, side: Side, cfg: RetargetConfig) -> Retargete
         pinch = obs.pinch if obs.pinch is not None else _estimate_pinch(kp[[4, 8]], cfg)
         if cfg.finger_open_rad is not None and cfg.finger_fist_rad is not None:
             fingers = _own_range(fingers, cfg.finger_open_rad, cfg.finger_fist_rad)
+        if cfg.fist_curl_rad is not None and cfg.fist_shift_m != (0.0, 0.0, 0.0):
+            c0, c1 = cfg.fist_curl_rad
+            back = min(1.0, max(0.0, (curl - c0) / (c1 - c0))) * np.asarray(cfg.fist_shift_m)
+            knuckles = knuckles - back
+            kp = kp - back
     else:
         knuckles = obs.p_palm + cfg.palm_to_knuckles_m * R[:, 0]
         grab = obs.grab if obs.grab is not None else _estimate_grab(obs, cfg)

@@ -10,8 +10,9 @@
 //     tracker (once; later messages only change the preview's caption); {run: false} stops both.
 //   page -> server "zerog/landmarks": one record per processed camera frame, in the landmark record
 //     format of app/hand/landmarks.py: {frame, t, handedness, image, world, size, capture_ms, sent_ms,
-//     detect_ms} (t: the frame's capture time in s on the page clock; handedness: the true hand, see
-//     the worker; *_ms: epoch ms, for the latency bench; detect_ms: the model's own time).
+//     grab_ms, detect_ms} (t: the frame's capture time in s on the page clock; handedness: the true
+//     hand, see the worker; *_ms: epoch ms, for the latency bench: grab_ms when the frame was taken
+//     from the video; detect_ms: the model's own time).
 //   page -> server "zerog/webcam-status": {state: "starting" | "running" | "error", error, fps}.
 
 const VENDOR = "vendor/mediapipe-tasks-vision/";
@@ -123,6 +124,7 @@ async function run(api, state) {
         world: hand ? hand.world : null,
         size: [video.videoWidth, video.videoHeight],
         capture_ms: res.capture_ms,
+        grab_ms: res.grab_ms,
         sent_ms: performance.timeOrigin + performance.now(),
         detect_ms: res.detect_ms,
       };
@@ -138,19 +140,16 @@ async function run(api, state) {
         since = now;
       }
     };
-    // the newest frame the page shows, then the tracker on it, one at a time (a slow machine drops
-    // frames). Measured here (software WebGL, the scene drawing 1-2 frames/s): camera VideoFrames
-    // handed to the worker straight from a MediaStreamTrackProcessor wait on the GPU process behind the
-    // scene (0.4-0.65 s a frame, of which the model ~50 ms); this path, 0.23-0.3 s.
-    // Frames are grabbed back to back (at most the camera's 30/s), not paced by the page's rendering:
-    // video-frame callbacks come with the page's frames, 1-2 a second under software WebGL (no GPU),
-    // which held tracking to 3 frames/s (5.6 back to back). A frame's capture time is the newest
-    // callback's: exact at a GPU's 60 frames/s, on a page that slow older than the frame grabbed.
+    // The frame the video shows, then the tracker on it, one at a time (a slow machine drops frames),
+    // back to back (at most the camera's 30/s), not paced by the page's rendering: video-frame
+    // callbacks come with the page's own frames, 1-2 a second under software WebGL (no GPU), which
+    // held tracking to 2-3 frames/s (back to back: 4.7-5.6). A frame's capture time is the newest
+    // callback's: exact at a GPU's 60 frames/s, older than the frame taken on a page that slow.
+    // Measured and not kept: camera VideoFrames handed to the worker by a MediaStreamTrackProcessor
+    // (their texture upload waits on the GPU process behind the scene: 0.4-0.65 s a frame).
     let latest = performance.timeOrigin + performance.now();
-    let presented = -1;
     const watch = (now, meta) => {
       latest = performance.timeOrigin + (meta.captureTime ?? meta.expectedDisplayTime ?? now);
-      presented = meta.presentedFrames;
       if (!state.stop) video.requestVideoFrameCallback(watch);
     };
     const paced = typeof video.requestVideoFrameCallback !== "function";
@@ -162,13 +161,14 @@ async function run(api, state) {
       if (wait > 0) await new Promise((resolve) => setTimeout(resolve, wait));
       if (state.stop) break;
       lastGrab = performance.now();
-      const capture_ms = paced ? performance.timeOrigin + lastGrab : latest;
+      const grab_ms = performance.timeOrigin + lastGrab;
+      const capture_ms = paced ? grab_ms : latest;
       const bitmap = await createImageBitmap(video);
       const res = await new Promise((resolve) => {
         worker.onmessage = (e) => resolve(e.data);
         worker.postMessage({ bitmap }, [bitmap]);
       });
-      onResult({ ...res, capture_ms });
+      onResult({ ...res, capture_ms, grab_ms });
     }
   } catch (err) {
     console.error("zerog webcam:", err);
