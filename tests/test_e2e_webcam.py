@@ -14,7 +14,8 @@ never from server state.
 The round is the hand's own: the robot lets go into the hand the webcam closed on the bar
 ("delivered"). The page tracks ~5 frames a second here (MediaPipe's HandLandmarker on the CPU in a
 worker, ~50 ms a frame, the rest waiting on software WebGL); with the legacy GPU tracker it was ~1-2 a
-second, the hand moved in 1-2 cm steps, and in 7 runs the robot let go before the hand closed.
+second, the hand moved in 1-2 cm steps, and in 7 runs the robot let go before the hand closed. Not
+yet steady: 3 of 5 runs delivered (README, "Webcam hand tracking in the browser").
 """
 
 from __future__ import annotations
