@@ -124,7 +124,12 @@ def _curls(
     (world, m, under ``config``'s anchor) of the samples' first hand."""
     anchor = config.camera_anchor
     plain = dataclasses.replace(
-        config.retarget, palm_turn_wxyz=(1.0, 0.0, 0.0, 0.0), finger_open_rad=None, finger_fist_rad=None
+        config.retarget,
+        palm_turn_wxyz=(1.0, 0.0, 0.0, 0.0),
+        finger_open_rad=None,
+        finger_fist_rad=None,
+        fist_shift_m=(0.0, 0.0, 0.0),
+        fist_curl_rad=None,
     )
     palms, curls, quats, fingers, worlds = [], [], [], [], []
     for s in samples:
