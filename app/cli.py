@@ -425,6 +425,13 @@ def _engine_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", help="a Ray cluster's address (ray://host:10001 or host:6379)")
 
 
+def _port_or_off(text: str) -> str:
+    """``--landmark-port``: a port number (0..65535) or ``off``."""
+    if text == "off" or (text.isdigit() and 0 <= int(text) <= 65535):
+        return text
+    raise argparse.ArgumentTypeError(f"expected a port number (0..65535) or off, got {text!r}")
+
+
 def _serve(args: argparse.Namespace) -> int:
     from app.session.simulate import round_config
     from app.web import serve
@@ -443,6 +450,7 @@ def _serve(args: argparse.Namespace) -> int:
         leap_url=args.leap_url,
         webcam_url=args.webcam_url,
         browser_webcam=args.browser_webcam,
+        landmark_port=None if args.landmark_port == "off" else int(args.landmark_port),
         track_dir=args.tracks,
         idle_end_s=args.idle_minutes * 60.0 if args.idle_minutes > 0 else None,
         host=args.host,
@@ -719,6 +727,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="offer participants their own webcam, hand-tracked in their browser (MediaPipe; the video "
         "stays there)",
+    )
+    se.add_argument(
+        "--landmark-port",
+        type=_port_or_off,
+        default="0",
+        help="with --browser-webcam: the port where participants' browsers send their hand landmarks "
+        "(default 0: a free one, printed at start; open it too where a firewall stands between; off: "
+        "they go over the page's own connection, ~70 ms later under software WebGL)",
     )
     se.add_argument(
         "--tracks", default="data/tracks", help="the folder of recorded hands participants may pick"

@@ -11,7 +11,10 @@ practice) relays its landmarks into the landmark pipeline. All clocks are this m
   upper bound;
 - grabbed: when the page took the frame from the video (``createImageBitmap``): the frame is then at
   most one camera frame (33 ms) old, so grabbed -> scene is a lower bound, within 33 ms of the truth;
-- sent: MediaPipe's result for it went onto the websocket (page);
+- in the page between grabbed and sent (webcam.js, webcam_worker.js): its bitmap ready, the worker
+  has it, the worker has its result;
+- sent: MediaPipe's result for it went onto a websocket: the worker's own landmark socket, or the
+  page's connection when that socket is not open (the page's main thread then passes it on);
 - received: the server's page-message callback got it;
 - published: the landmark source published its HandFrame (pipeline: parse, map, retarget, filter);
 - consumed: the run's hand driver first returned that HandFrame (or a later one) to a control tick;
@@ -40,6 +43,7 @@ from bench.common import Row
 ROOT = Path(__file__).resolve().parents[1]
 VIDEO = ROOT / "data" / "recordings" / "video" / "hand-video-0-399.mp4"
 COLLECT_S = 60.0
+FRAME_MS = 1000.0 / 30.0  # the fake camera's frame period: a frame taken is at most this old
 
 
 def _mjpeg(out: Path, size: tuple[int, int] = (320, 180)) -> None:
@@ -100,8 +104,12 @@ def _hooks() -> tuple[dict[str, list[Any]], Any]:
     return log, restore
 
 
-def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
-    """Per-frame step times (ms) of one run (module docstring)."""
+_PAGE_TIMES = ("grab_ms", "bitmap_ms", "worker_in_ms", "worker_out_ms")  # webcam.js, webcam_worker.js
+
+
+def measure(collect_s: float = COLLECT_S, direct: bool = True) -> dict[str, np.ndarray]:
+    """Per-frame step times (ms) of one run (module docstring); ``direct``: the worker sends the
+    landmarks on the server's landmark socket, else the page's connection carries them."""
     sys.path.insert(0, str(ROOT / "tests"))
     from webkit import webcam_session  # type: ignore[import-not-found]
 
@@ -110,7 +118,8 @@ def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
     cam = tmp / "hand.mjpeg"
     _mjpeg(cam)
     try:
-        with webcam_session("benchwebcam", tmp / "studies", "bench-webcam", cam) as page:
+        kw = {} if direct else {"landmark_port": None}
+        with webcam_session("benchwebcam", tmp / "studies", "bench-webcam", cam, **kw) as page:
             n0 = len(log["records"])
             page.wait_for_timeout(int(collect_s * 1000))
             n1 = len(log["records"])
@@ -126,7 +135,20 @@ def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
     pushed = np.array(log["pushed"])
     rows: dict[str, list[float]] = {
         k: []
-        for k in ("mediapipe", "grabbed", "detect", "ws", "pipeline", "tick", "scene", "server", "total")
+        for k in (
+            "mediapipe",
+            "grabbed",
+            "bitmap",
+            "to_worker",
+            "detect",
+            "to_send",
+            "ws",
+            "pipeline",
+            "tick",
+            "scene",
+            "server",
+            "total",
+        )  # fmt: skip
     }
     for r in recs:
         t_k = float(r["t"]) - float(first["t"])  # the HandFrame's time: the record's, from the first
@@ -142,6 +164,10 @@ def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
         cap, sent, recv = float(r["capture_ms"]), float(r["sent_ms"]), float(r["received_ms"])
         rows["mediapipe"].append(sent - cap)
         rows["detect"].append(float(r.get("detect_ms") or float("nan")))
+        page = [float(r.get(f) or float("nan")) for f in _PAGE_TIMES]
+        rows["bitmap"].append(page[1] - page[0])
+        rows["to_worker"].append(page[2] - page[1])
+        rows["to_send"].append(sent - page[3])
         rows["grabbed"].append(pushed[k] - float(r.get("grab_ms") or float("nan")))
         rows["ws"].append(recv - sent)
         rows["pipeline"].append(pub_w[i] - recv)
@@ -151,64 +177,74 @@ def measure(collect_s: float = COLLECT_S) -> dict[str, np.ndarray]:
         rows["total"].append(pushed[k] - cap)
     out = {k: np.array(v) for k, v in rows.items()}
     out["rate_hz"] = np.array([len(recs) / collect_s])
+    out["direct"] = np.array([sum(1 for r in recs if r.get("via") == "worker") / max(len(recs), 1)])
     out["tracked"] = np.array([sum(1 for r in recs if r.get("world") is not None) / max(len(recs), 1)])
     return out
 
 
 def run() -> list[Row]:
     m = measure()
-    tot = m["total"]
-    if len(tot) == 0:
+    base = measure(COLLECT_S / 2, direct=False)
+    tot, grab, grab0 = m["total"], m["grabbed"], base["grabbed"]
+    if len(tot) == 0 or len(grab0) == 0:
         return [Row("webcam", "camera frame -> scene update: no frame matched", float("nan"), "ms")]
-    mp50 = float(np.percentile(m["mediapipe"], 50))
+    g50, b50 = float(np.percentile(grab, 50)), float(np.percentile(grab0, 50))
     rows = [
         Row(
             "webcam",
-            f"camera frame -> scene update p50 ({len(tot)} frames)",
+            f"camera frame -> scene update p50, at most (frame taken + one camera frame, {FRAME_MS:.0f} ms;"
+            f" {len(grab)} frames)",
+            g50 + FRAME_MS,
+            "ms",
+            g50 / b50,
+            f"frame taken -> scene over the page's connection p50 {b50:.0f} ms",
+            "p50 < 100 ms",
+        ),
+        Row(
+            "webcam",
+            "frame taken from the video -> scene update p50 / p90 (at least the latency)",
+            g50,
+            "ms",
+            baseline=f"p90 {np.percentile(grab, 90):.0f} ms",
+        ),
+        Row(
+            "webcam",
+            "  the same, landmarks over the page's connection (no landmark socket)",
+            b50,
+            "ms",
+            baseline=f"p90 {np.percentile(grab0, 90):.0f} ms",
+        ),
+        Row(
+            "webcam",
+            "newest video-frame callback's capture -> scene p50 (a loose upper bound: 1-2 callbacks/s)",
             float(np.percentile(tot, 50)),
             "ms",
-            float(np.percentile(tot, 50)) / mp50,
-            f"in-page MediaPipe p50 {mp50:.0f} ms",
-            "p50 < 100 ms",
-        ),
-        Row("webcam", "camera frame -> scene update p90", float(np.percentile(tot, 90)), "ms"),
-        Row(
-            "webcam",
-            "frame taken from the video -> scene update p50 (true latency is at most 33 ms more)",
-            float(np.percentile(m["grabbed"], 50)),
-            "ms",
-            float(np.percentile(m["grabbed"], 50)) / float(np.percentile(tot, 50)),
-            "camera frame -> scene p50",
-            "p50 < 100 ms",
-        ),
-        Row(
-            "webcam",
-            "frame taken from the video -> scene update p90",
-            float(np.percentile(m["grabbed"], 90)),
-            "ms",
+            baseline=f"p90 {np.percentile(tot, 90):.0f} ms",
         ),
         Row(
             "webcam",
             "landmarks sent -> scene update p50 (everything but MediaPipe)",
             float(np.percentile(m["server"], 50)),
             "ms",
-            float(np.percentile(m["server"], 50)) / mp50,
-            f"in-page MediaPipe p50 {mp50:.0f} ms",
-            f"p90 {np.percentile(m['server'], 90):.0f} ms",
+            baseline=f"p90 {np.percentile(m['server'], 90):.0f} ms",
         ),
     ]
     for k, what in (
-        ("mediapipe", "capture -> landmarks sent (MediaPipe in the page)"),
-        ("detect", "of which the model on the frame (the worker's HandLandmarker)"),
+        ("bitmap", "frame taken -> its bitmap (createImageBitmap of the video)"),
+        ("to_worker", "bitmap -> the worker has it"),
+        ("detect", "the model on the frame (the worker's HandLandmarker)"),
+        ("to_send", "the worker's result -> landmarks sent"),
         ("ws", "sent -> server callback (websocket)"),
         ("pipeline", "callback -> HandFrame (relay, parse, map, retarget, filter)"),
         ("tick", "HandFrame -> control tick"),
         ("scene", "tick -> scene push"),
     ):
-        rows.append(Row("webcam", f"{what} p50 / p90", float(np.percentile(m[k], 50)), "ms",
-                        baseline=f"p90 {np.percentile(m[k], 90):.1f} ms"))  # fmt: skip
+        rows.append(Row("webcam", f"{what} p50 / p90", float(np.nanpercentile(m[k], 50)), "ms",
+                        baseline=f"p90 {np.nanpercentile(m[k], 90):.1f} ms"))  # fmt: skip
     rows.append(Row("webcam", "frames tracked by the page", float(m["rate_hz"][0]), "1/s",
-                    baseline=f"{100 * m['tracked'][0]:.0f}% with a hand"))  # fmt: skip
+                    float(m["rate_hz"][0] / base["rate_hz"][0]), f"over the page's connection "
+                    f"{base['rate_hz'][0]:.1f}/s", f"{100 * m['tracked'][0]:.0f}% with a hand, "
+                    f"{100 * m['direct'][0]:.0f}% sent by the worker"))  # fmt: skip
     return rows
 
 

@@ -599,13 +599,13 @@ def webcam_page(browser: Any, app: Any, code: str, viewport: dict[str, int]) -> 
 
 
 @contextlib.contextmanager
-def webcam_session(name: str, data_root: Any, token: str, camera: Any) -> Any:
-    """A webcam study served (``serve_webcam_study``) and one participant's page on it in a Chromium
-    whose camera plays ``camera``, tracked (``webcam_page``, 480x270 shrunk): yields the page; closes
-    the browser and stops the server after."""
+def webcam_session(name: str, data_root: Any, token: str, camera: Any, **serve_kw: Any) -> Any:
+    """A webcam study served (``serve_webcam_study``, ``serve_kw`` added) and one participant's page on
+    it in a Chromium whose camera plays ``camera``, tracked (``webcam_page``, 480x270 shrunk): yields
+    the page; closes the browser and stops the server after."""
     from playwright.sync_api import sync_playwright
 
-    app = serve_webcam_study(name, data_root, token)
+    app = serve_webcam_study(name, data_root, token, **serve_kw)
     try:
         code = app.manager.create_participant("P01")[1]
         with sync_playwright() as p:

@@ -23,7 +23,7 @@ from app.web._client import PageOptions, connection_info, drop_connection, on_ke
 from app.web._guard import AttemptLimiter, OriginPolicy
 from app.web._page import EyeCamera, ParticipantView, participant_text
 from app.web._session import JoinError, SessionManager, WebSession
-from app.web._webcam import BROWSER_WEBCAM, BrowserWebcam
+from app.web._webcam import BROWSER_WEBCAM, BrowserWebcam, LandmarkChannel
 from study.codes import CodeError, normalize
 from study.config import ParticipantSettings
 from study.demographics import load_demographics
@@ -104,8 +104,11 @@ class ParticipantApp:
         storage_timeout_s: float = 1.5,
         origins: OriginPolicy | None = None,
         limiter: AttemptLimiter | None = None,
+        landmarks: LandmarkChannel | None = None,
     ) -> None:
         self.server = server
+        #: the browser webcams' direct path from the page's worker (None: over the page's connection)
+        self.landmarks = landmarks
         self.manager = manager
         self.visuals = visuals
         self.eye = eye
@@ -375,6 +378,7 @@ class ParticipantApp:
                     lambda spec, label: view.session.use_input(spec, label, "participant"),
                     lambda text, level: self.manager.notice(f"{sid}: {text}", level),
                     WEBCAM_LABEL,
+                    self.landmarks,
                 )
         return webcam.start()
 

@@ -34,7 +34,7 @@ from app.web._participant import PARTICIPANT_PAGE_INPUT, ParticipantApp, eye_cam
 from app.web._scene import configure_lighting, scene_page_options
 from app.web._session import Isolation, SessionManager
 from app.web._webcam import MODULE as WEBCAM_MODULE
-from app.web._webcam import vendor_problem
+from app.web._webcam import LandmarkChannel, vendor_problem
 from study.config import DEFAULT_STUDY, StudyConfig
 from study.store import DEFAULT_ROOT, StudyStore
 from study.texts import StudyTexts
@@ -103,6 +103,8 @@ class WebApp:
     participant_url: str
     experimenter_url: str
     workers: list[SceneWorker] = field(default_factory=list)
+    #: the browser webcams' direct path (``serve(browser_webcam=True)``), else None
+    landmarks: LandmarkChannel | None = None
 
     @property
     def participant_port(self) -> int:
@@ -119,6 +121,8 @@ class WebApp:
         self.manager.stop_all()
         self.participant_server.stop()
         self.experimenter_server.stop()
+        if self.landmarks is not None:
+            self.landmarks.stop()
 
 
 def _check_host(host: str) -> None:
@@ -162,6 +166,7 @@ def serve(
     leap_url: str | None = None,
     webcam_url: str | None = None,
     browser_webcam: bool = False,
+    landmark_port: int | None = 0,
     pause_when_detached: bool = True,
     idle_end_s: float | None = 600.0,
     allowed_origins: tuple[str, ...] = (),
@@ -185,7 +190,10 @@ def serve(
     token: the experimenter's token (default a fresh
     ``secrets.token_urlsafe(16)``). track_dir: the recorded hands participants may pick (None: none);
     leap_url, webcam_url: the devices they may pick (None: not offered). browser_webcam: offer the
-    participant's own webcam, tracked in their browser (``static/webcam.js``; needs ``make setup``).
+    participant's own webcam, tracked in their browser (``static/webcam.js``; needs ``make setup``);
+    landmark_port: the port on ``host`` where the page's tracker sends its landmarks itself
+    (``LandmarkChannel``; 0: a free one; a page that cannot reach it sends them over its connection;
+    None: no such port, the page's connection carries them).
     texts: what participants read (default: the built-in study's folder).
     pause_when_detached: a session's run holds while no participant page shows it
     (False for benchmarks). idle_end_s: a session no page has shown this long (s) ends, freeing its
@@ -273,6 +281,14 @@ def serve(
         configure_lighting(srv.scene, visuals)
     p_port, e_port = p_server.get_port(), e_server.get_port()
     p_url, e_url = f"http://{host}:{p_port}", f"http://{host}:{e_port}"
+    landmarks = None
+    if browser_webcam and landmark_port is not None:
+        try:
+            landmarks = LandmarkChannel(host, landmark_port, OriginPolicy(host, p_port, allowed_origins))
+        except OSError as exc:
+            p_server.stop()
+            e_server.stop()
+            raise ValueError(f"the browser webcam's landmark port {host}:{landmark_port}: {exc}") from exc
     participants = ParticipantApp(
         p_server,
         manager,
@@ -282,13 +298,16 @@ def serve(
         settings,
         input_choices(Path(track_dir) if track_dir else None, leap_url, webcam_url, browser_webcam),
         origins=OriginPolicy(host, p_port, allowed_origins),
+        landmarks=landmarks,
     )
     experimenter = ExperimenterApp(
         e_server, manager, visuals, token, p_url, exports_dir=Path(exports_dir), stills_dir=Path(stills_dir)
     )
     experimenter.participants = participants
     experimenter.origins = OriginPolicy(host, e_port, allowed_origins)
-    app = WebApp(p_server, e_server, manager, participants, experimenter, token, p_url, e_url)
+    app = WebApp(
+        p_server, e_server, manager, participants, experimenter, token, p_url, e_url, landmarks=landmarks
+    )
     app.workers = [
         SceneWorker(p_server, participants.update, scene_rate_hz, "scene-participant"),
         SceneWorker(e_server, experimenter.update, scene_rate_hz, "scene-experimenter"),
@@ -305,6 +324,8 @@ def serve(
         print(f"  participants:  {p_url}")
         print(f"  experimenter:  {e_url}")
         print(f"  experimenter token: {token}")
+        if landmarks is not None:
+            print(f"  webcam landmarks: ws://{host}:{landmarks.port} (from participants' browsers)")
         for line in moved:
             print(f"  note: {line}")
         sys.stdout.flush()

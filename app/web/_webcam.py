@@ -12,6 +12,13 @@ opens on a free loopback port (``use_input("tcp://127.0.0.1:PORT")``): the same 
 mapping, retargeting, filter and dropouts as the webcam helper's stream, in a session thread or a
 session process alike. A record without a hand is a dropout (held, then ``tracked=False``: the hand
 fades). Callbacks only enqueue; one relay thread per view does the socket work.
+
+The records reach the server by one of two paths, into the same queue: the page's worker sends them
+itself on a :class:`LandmarkChannel` (a small websocket server beside the participant server, same
+host, its own port; a per-start random token names the view), or, when that socket cannot open (a
+proxy that forwards only the page's port), the page sends them over its viser connection. The worker's
+own socket does not wait for the page's main thread: under software WebGL that thread is busy drawing
+the scene, and a result waited 67 ms (p50) there for it (``bench/bench_webcam.py``).
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import contextlib
 import json
 import logging
 import queue
+import secrets
 import socket
 import threading
 import time
@@ -33,6 +41,7 @@ from app.hand.calibration import Calibration, CalibrationError, calibrate
 from app.hand.landmarks import LANDMARK_FORMAT, LandmarkConfig, LandmarkParser
 from app.hand.observation import DeviceSample
 from app.web._client import STATIC_DIR, PageMessage, on_page_message, send_to_page
+from app.web._guard import OriginPolicy
 
 __all__ = [
     "BROWSER_WEBCAM",
@@ -43,6 +52,7 @@ __all__ = [
     "VENDOR_FILES",
     "WEBCAM_CHANNEL",
     "BrowserWebcam",
+    "LandmarkChannel",
     "vendor_problem",
 ]
 
@@ -95,11 +105,91 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+class LandmarkChannel:
+    """The workers' direct path: a websocket server (``ws://host:port/``) for landmark records.
+
+    A connection's first message is ``{"token": T}`` (within ``hello_s``), T from :meth:`register`; its
+    later messages are page records (JSON objects, at most ``_MAX_RECORD_CHARS`` each), each handed to
+    that token's ``accept`` in the connection's thread (``accept`` only enqueues). A revoked token, a
+    wrong one or an origin the participant server would refuse closes the connection. Binds ``host``
+    (127.0.0.1 by default, like the participant server); ``port`` 0 picks a free one.
+    """
+
+    def __init__(self, host: str, port: int, origins: OriginPolicy, hello_s: float = 5.0) -> None:
+        from websockets.sync.server import serve as ws_serve
+
+        self._origins = origins
+        self._hello_s = hello_s
+        self._accept: dict[str, Callable[[dict[str, Any]], None]] = {}
+        self._lock = threading.Lock()
+        self._server = ws_serve(self._handle, host, port, max_size=2 * _MAX_RECORD_CHARS, compression=None)
+        self.port = int(self._server.socket.getsockname()[1])
+        self.stats = {"connections": 0, "refused": 0, "records": 0}
+        self._thread = threading.Thread(
+            target=self._server.serve_forever, name="landmark channel", daemon=True
+        )
+        self._thread.start()
+
+    def register(self, accept: Callable[[dict[str, Any]], None]) -> str:
+        """A fresh token whose connection's records go to ``accept``."""
+        token = secrets.token_urlsafe(16)
+        with self._lock:
+            self._accept[token] = accept
+        return token
+
+    def revoke(self, token: str) -> None:
+        """Forget a token: its connection closes at its next record."""
+        with self._lock:
+            self._accept.pop(token, None)
+
+    def stop(self) -> None:
+        self._server.shutdown()
+        self._thread.join(2.0)
+
+    def _handle(self, ws: Any) -> None:
+        request = getattr(ws, "request", None)
+        origin = request.headers.get("Origin") if request is not None else None
+        if not self._origins.allows(origin):
+            self.stats["refused"] += 1
+            ws.close(1008, "origin not allowed")
+            return
+        try:
+            hello = json.loads(ws.recv(timeout=self._hello_s))
+            token = str(hello.get("token")) if isinstance(hello, dict) else ""
+        except (TimeoutError, ValueError, TypeError):
+            token = ""
+        except Exception:  # noqa: BLE001 - the socket closed before it said who it is
+            return
+        with self._lock:
+            known = token in self._accept
+        if not known:
+            self.stats["refused"] += 1
+            ws.close(1008, "unknown token")
+            return
+        self.stats["connections"] += 1
+        with contextlib.suppress(Exception):  # the page went away: its connection ends here
+            for msg in ws:
+                with self._lock:
+                    accept = self._accept.get(token)
+                if accept is None:
+                    ws.close(1000, "webcam stopped")
+                    return
+                try:
+                    rec = json.loads(msg)
+                except ValueError:
+                    continue
+                if isinstance(rec, dict):
+                    self.stats["records"] += 1
+                    accept(rec)
+
+
 class BrowserWebcam:
     """One participant page's browser webcam: page records -> the session's landmark socket.
 
     ``use_input(spec, label)`` is the session's (``WebSession.use_input``); ``notice(text, level)`` goes
-    to the experimenter. ``stats`` counts records received, relayed, dropped (queue full, malformed).
+    to the experimenter; ``channel``: the workers' direct path (None: records come over the page's
+    connection only). ``stats`` counts records received (``direct`` of them on the channel), relayed,
+    dropped (queue full, malformed).
     """
 
     def __init__(
@@ -108,14 +198,17 @@ class BrowserWebcam:
         use_input: Callable[[str, str], str | None],
         notice: Callable[[str, str], None],
         label: str = "Webcam (your browser)",
+        channel: LandmarkChannel | None = None,
     ) -> None:
         self.client = client
+        self.channel = channel
+        self._token: str | None = None
         self._use_input = use_input
         self._notice = notice
         self.label = label
         self.active = False
         self.status: dict[str, Any] = {}
-        self.stats = {"received": 0, "relayed": 0, "dropped": 0}
+        self.stats = {"received": 0, "direct": 0, "relayed": 0, "dropped": 0}
         self.on_record: Callable[[dict[str, Any]], None] | None = None  # for calibration (relay thread)
         self.calibration: Calibration | None = None
         self._queue: queue.Queue[dict[str, Any] | None] = queue.Queue(maxsize=_MAX_QUEUE)
@@ -144,7 +237,11 @@ class BrowserWebcam:
             )
             self.active = True
             self._thread.start()
-        send_to_page(self.client, WEBCAM_CHANNEL, {"run": True})
+            run: dict[str, Any] = {"run": True}
+            if self.channel is not None:
+                self._token = self.channel.register(self._accept_direct)
+                run["direct"] = {"port": self.channel.port, "token": self._token}
+        send_to_page(self.client, WEBCAM_CHANNEL, run)
         return None
 
     def calibrate(
@@ -231,6 +328,9 @@ class BrowserWebcam:
             self.active = False
             q = self._queue
             self._thread = None
+            if self.channel is not None and self._token is not None:
+                self.channel.revoke(self._token)
+            self._token = None
         with contextlib.suppress(Exception):  # the page may be gone
             send_to_page(self.client, WEBCAM_CHANNEL, {"run": False})
         while True:  # make room for the sentinel: what is still queued is not sent anyway
@@ -253,8 +353,17 @@ class BrowserWebcam:
                 self._notice(f"the participant's webcam failed: {str(m.data.get('error'))[:120]}", "warning")
 
     def _on_landmarks(self, m: PageMessage) -> None:
-        """One page record (viser's event loop: enqueue only; the oldest is dropped when the relay lags)."""
-        rec = m.data
+        """One record over the page's connection (viser's event loop: enqueue only)."""
+        self._accept(m.data)
+
+    def _accept_direct(self, rec: dict[str, Any]) -> None:
+        """One record from the page's worker on the channel (its connection's thread: enqueue only)."""
+        if self.active:
+            self.stats["direct"] += 1
+        self._accept(rec)
+
+    def _accept(self, rec: Any) -> None:
+        """Enqueue one record for the relay; the oldest is dropped when the relay lags."""
         if not self.active or not isinstance(rec, dict):
             return
         self.stats["received"] += 1

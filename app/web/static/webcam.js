@@ -6,13 +6,20 @@
 // preview in the page's corner.
 //
 // Channels (app/web/_webcam.py is the Python side):
-//   server -> page "zerog/webcam": {run: true, calibrate_text?: string} starts the camera and the
-//     tracker (once; later messages only change the preview's caption); {run: false} stops both.
-//   page -> server "zerog/landmarks": one record per processed camera frame, in the landmark record
-//     format of app/hand/landmarks.py: {frame, t, handedness, image, world, size, capture_ms, sent_ms,
-//     grab_ms, detect_ms} (t: the frame's capture time in s on the page clock; handedness: the true
-//     hand, see the worker; *_ms: epoch ms, for the latency bench: grab_ms when the frame was taken
-//     from the video; detect_ms: the model's own time).
+//   server -> page "zerog/webcam": {run: true, direct?: {port, token}, calibrate_text?: string} starts
+//     the camera and the tracker (once; later messages only change the preview's caption); {run: false}
+//     stops both. direct: the server's landmark socket (ws://<this page's host>:port/), where the
+//     worker sends each record itself (first message {token}), so that a record does not wait for
+//     this page's main thread (busy drawing the scene under software WebGL).
+//   page -> server "zerog/landmarks": the same records, from here, while the worker's socket is not
+//     open (none offered, or it could not connect).
+//   A record, one per processed camera frame, is in the landmark record format of
+//     app/hand/landmarks.py: {frame, t, handedness, image, world, size, via, capture_ms, grab_ms,
+//     bitmap_ms, worker_in_ms, worker_out_ms, sent_ms, detect_ms} (t: when the frame was taken, in s
+//     on the page clock; handedness: the true hand, see the worker; via: "worker" or "page", the path
+//     it took; *_ms: epoch ms, for the latency bench: grab_ms when the frame was taken from the video,
+//     bitmap_ms when its bitmap was ready, worker_in_ms / worker_out_ms when the worker got it and had
+//     its result, sent_ms when it was sent; detect_ms: the model's own time).
 //   page -> server "zerog/webcam-status": {state: "starting" | "running" | "error", error, fps}.
 
 const VENDOR = "vendor/mediapipe-tasks-vision/";
@@ -107,6 +114,12 @@ async function run(api, state) {
           bundle: absolute(VENDOR + "vision_bundle.mjs"),
           wasm: absolute(VENDOR + "wasm"),
           model: absolute(VENDOR + "hand_landmarker.task"),
+          direct: state.direct
+            ? {
+                url: `${location.protocol === "https:" ? "wss" : "ws"}://${location.hostname}:${state.direct.port}/`,
+                token: state.direct.token,
+              }
+            : null,
         },
       });
     });
@@ -115,20 +128,13 @@ async function run(api, state) {
     let since = performance.now();
     const onResult = (res) => {
       if (state.stop || state.preview === null) return;
-      const hand = res.hand;
-      const rec = {
-        frame: state.frame++,
-        t: (res.capture_ms - performance.timeOrigin) / 1000,
-        handedness: hand ? hand.handedness : null,
-        image: hand ? hand.image : null,
-        world: hand ? hand.world : null,
-        size: [video.videoWidth, video.videoHeight],
-        capture_ms: res.capture_ms,
-        grab_ms: res.grab_ms,
-        sent_ms: performance.timeOrigin + performance.now(),
-        detect_ms: res.detect_ms,
-      };
-      api.send("zerog/landmarks", rec);
+      const hand = res.rec.image ? res.rec : null;
+      if (!res.sent) {
+        // the worker's socket is not open: this page's connection carries the record
+        res.rec.via = "page";
+        res.rec.sent_ms = performance.timeOrigin + performance.now();
+        api.send("zerog/landmarks", res.rec);
+      }
       state.preview.draw(video, hand ? hand.image : null);
       const caption = hand ? "Hand tracked" : "No hand in view";
       state.preview.caption.textContent = state.caption ? `${caption} \u00b7 ${state.caption}` : caption;
@@ -164,11 +170,19 @@ async function run(api, state) {
       const grab_ms = performance.timeOrigin + lastGrab;
       const capture_ms = paced ? grab_ms : latest;
       const bitmap = await createImageBitmap(video);
+      const meta = {
+        frame: state.frame++,
+        t: (grab_ms - performance.timeOrigin) / 1000, // increasing, one per frame
+        size: [video.videoWidth, video.videoHeight],
+        capture_ms,
+        grab_ms,
+        bitmap_ms: performance.timeOrigin + performance.now(),
+      };
       const res = await new Promise((resolve) => {
         worker.onmessage = (e) => resolve(e.data);
-        worker.postMessage({ bitmap }, [bitmap]);
+        worker.postMessage({ bitmap, meta }, [bitmap]);
       });
-      onResult({ ...res, capture_ms, grab_ms });
+      onResult(res);
     }
   } catch (err) {
     console.error("zerog webcam:", err);
@@ -191,7 +205,7 @@ export function start(api) {
   api.on("zerog/webcam", (cmd) => {
     if (cmd && cmd.run) {
       if (running === null) {
-        running = { stop: false, caption: cmd.calibrate_text || "" };
+        running = { stop: false, caption: cmd.calibrate_text || "", direct: cmd.direct || null };
         run(api, running);
       } else if (typeof cmd.calibrate_text === "string") {
         running.caption = cmd.calibrate_text;

@@ -3,13 +3,17 @@
 // (no GPU) took ~0.6 s a frame, the CPU ~60 ms, and in a worker the page's scene keeps its thread.
 //
 // Messages (webcam.js is the other side):
-//   in  {init: {bundle, wasm, model}}: absolute URLs of vision_bundle.mjs, its wasm folder, the model
+//   in  {init: {bundle, wasm, model, direct}}: absolute URLs of vision_bundle.mjs, its wasm folder, the
+//       model; direct: null or {url, token}, the server's landmark socket (see webcam.js)
 //   out {ready: true} | {error: string}
-//   in  {bitmap: ImageBitmap}: one camera frame (transferred; closed here)
-//   out {hand: null | {handedness, image: [[u, v, z] x 21], world: [[x, y, z] x 21]}, detect_ms}
-//       handedness is the true hand of an unmirrored image ("Right" for a right hand), unlike the
-//       legacy @mediapipe/hands' selfie labels; image: u, v in [0, 1]; world: metres about the hand;
-//       detect_ms: the model's own time on the frame.
+//   in  {bitmap: ImageBitmap, meta}: one camera frame (transferred; closed here) and its record's
+//       fields from the page (frame, t, size, capture_ms, grab_ms, bitmap_ms)
+//   out {rec, sent}: the frame's record (meta + handedness, image: [[u, v, z] x 21], world:
+//       [[x, y, z] x 21] or nulls when no hand, detect_ms, worker_in_ms, worker_out_ms) and whether
+//       it went to the server on the landmark socket (else the page sends it). handedness is the true
+//       hand of an unmirrored image ("Right" for a right hand), unlike the legacy @mediapipe/hands'
+//       selfie labels; image: u, v in [0, 1]; world: metres about the hand; detect_ms: the model's own
+//       time on the frame.
 
 // The tracker reaches nothing but the study server. tasks-vision also posts usage logs to Google
 // (https://odml.pa.googleapis.com/v1/log, a minute apart): a closed lab network has no route there and
@@ -33,6 +37,25 @@ if (typeof XMLHttpRequest === "function") {
 }
 
 let landmarker = null;
+let socket = null; // the server's landmark socket once it is open and has our token
+
+/** Open the landmark socket (a socket that fails or closes leaves the page to send the records). */
+function connect(direct) {
+  let ws;
+  try {
+    ws = new WebSocket(direct.url);
+  } catch (err) {
+    return;
+  }
+  ws.onopen = () => {
+    ws.send(JSON.stringify({ token: direct.token }));
+    socket = ws;
+  };
+  ws.onclose = () => {
+    if (socket === ws) socket = null;
+  };
+  ws.onerror = () => {};
+}
 
 function round5(v) {
   return Math.round(v * 1e5) / 1e5;
@@ -43,6 +66,7 @@ function points(list) {
 }
 
 async function init(urls) {
+  if (urls.direct) connect(urls.direct);
   const { FilesetResolver, HandLandmarker } = await import(urls.bundle);
   const fileset = await FilesetResolver.forVisionTasks(urls.wasm, true);
   landmarker = await HandLandmarker.createFromOptions(fileset, {
@@ -57,7 +81,7 @@ async function init(urls) {
 
 let lastTs = 0;
 
-/** The hand in one frame (closed here) and the model's time on it (ms). */
+/** The hand in one frame (closed here) and the model's time on it (ms): the record's fields. */
 function detect(image) {
   const t0 = performance.now();
   const ts = Math.max(t0, lastTs + 0.001); // the tracker wants increasing times
@@ -72,7 +96,12 @@ function detect(image) {
   } finally {
     image.close();
   }
-  return { hand, detect_ms: performance.now() - t0 };
+  return {
+    handedness: hand ? hand.handedness : null,
+    image: hand ? hand.image : null,
+    world: hand ? hand.world : null,
+    detect_ms: performance.now() - t0,
+  };
 }
 
 self.onmessage = async (e) => {
@@ -85,10 +114,22 @@ self.onmessage = async (e) => {
       self.postMessage({ error: String(err?.message ?? err) });
     }
   } else if (m.bitmap) {
+    const worker_in_ms = performance.timeOrigin + performance.now();
+    let found;
     try {
-      self.postMessage(detect(m.bitmap));
+      found = detect(m.bitmap);
     } catch (err) {
-      self.postMessage({ hand: null, detect_ms: 0, error: String(err?.message ?? err) }); // one frame
+      found = { handedness: null, image: null, world: null, detect_ms: 0, error: String(err?.message ?? err) };
     }
+    const now = performance.timeOrigin + performance.now();
+    const rec = { ...m.meta, ...found, worker_in_ms, worker_out_ms: now };
+    let sent = false;
+    if (socket !== null && socket.readyState === WebSocket.OPEN && socket.bufferedAmount < 1 << 18) {
+      rec.via = "worker";
+      rec.sent_ms = now;
+      socket.send(JSON.stringify(rec));
+      sent = true;
+    }
+    self.postMessage({ rec, sent });
   }
 };
