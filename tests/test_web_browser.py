@@ -4,6 +4,7 @@ questionnaire) and the experimenter dashboard; screenshots go to docs/screenshot
 from __future__ import annotations
 
 import os
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -132,6 +133,18 @@ def test_participant_page_and_dashboard_in_chromium(app: WebApp) -> None:
             page.get_by_text("The robot contributed").wait_for(timeout=15000)
             _shoot(page, "questionnaire.png")
             _t("questionnaire screenshot", t0)
+            # the mouse hand's grab key, pressed by habit, rates nothing (the first rating button has
+            # the focus); Enter asks for the missing ratings; digits rate the statements in order
+            page.keyboard.press("Space")
+            page.wait_for_timeout(500)
+            page.keyboard.press("Enter")
+            page.get_by_text("Please rate every statement (missing: 1, 2, 3)").wait_for(timeout=15000)
+            assert re.findall(r"Your rating: (\S+)", page.inner_text("body")) == ["\u2014"] * 3
+            for key in ("Digit7", "Digit5", "Digit3"):
+                page.keyboard.press(key)
+                page.wait_for_timeout(400)
+            page.get_by_text("Your rating: 3").wait_for(timeout=15000)
+            assert re.findall(r"Your rating: (\S+)", page.inner_text("body"))[:3] == ["7", "5", "3"]
         finally:
             browser.close()
     assert (SHOTS / "participant.png").stat().st_size > 20_000
