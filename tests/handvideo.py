@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from app.handover.participant import REACH_X_M, REACH_Z_M
+
 ROOT = Path(__file__).resolve().parents[1]
 VIDEO = ROOT / "data" / "recordings" / "video" / "hand-video-0-399.mp4"
 LANDMARKS = ROOT / "data" / "recordings" / "landmarks" / "hand-video-mediapipe-web.json"
@@ -36,6 +38,9 @@ STILL_FIST = 262
 CALIBRATION_FRAMES = (STILL_OPEN, STILL_FIST)
 #: How far the pull takes the hand back towards the participant (m, world +x).
 PULL_M = 0.15
+#: Where the shots put the bar in the palm frame (m): the middle of the hand's grasp box (REACH_X_M,
+#: REACH_Z_M of ``app.handover.participant``), in the middle of the palm's width.
+GRASP_AIM = np.array([sum(REACH_X_M) / 2, 0.0, sum(REACH_Z_M) / 2])
 #: Where the hand comes from onto the bar: from the participant's right (world +y), palm first, as a
 #: person takes a bar held out to them (m, from the bar).
 SIDE_M = 0.10
@@ -105,26 +110,25 @@ def calibrated_config() -> Any:
     return apply_calibration(HandConfig(), calibrate(samples(STILL_OPEN), samples(STILL_FIST)))
 
 
-def _solve(cfg: Any, rec: dict[str, Any], frame: int, target: np.ndarray, x0: np.ndarray) -> Shot:
-    """The shot of ``frame`` that puts the hand's grasp point (palm + R @ GRASP_IN_PALM) at ``target``
-    (world, m), by least squares through the landmark pipeline."""
+def _solve(cfg: Any, rec: dict[str, Any], frame: int, bar: np.ndarray, x0: np.ndarray) -> Shot:
+    """The shot of ``frame`` that puts the bar point ``bar`` (world, m) at ``GRASP_AIM`` in the palm
+    frame the landmark pipeline measures for it (the middle of the hand's grasp box, whatever the
+    palm's turn), by least squares."""
     from scipy.optimize import least_squares
 
     from app.hand.landmarks import LandmarkParser
     from app.hand.pipeline import pipeline_for
-    from app.handover.participant import GRASP_IN_PALM
-    from app.transforms import mat_from_quat
 
-    def grasp_point(x: np.ndarray) -> np.ndarray:
+    def in_palm(x: np.ndarray) -> np.ndarray:
         shot = Shot(frame, float(x[0]), float(x[1]), float(x[2]))
         sample = LandmarkParser(landmark_config(), strict=False).sample(
             landmark_record(rec, shot, 0.0), "solve"
         )
         assert sample is not None and sample.hands, frame
         f = pipeline_for("camera", cfg, "solve").process(sample)
-        return np.asarray(f.p_world_palm + mat_from_quat(f.q_world_palm) @ GRASP_IN_PALM)
+        return bar_in_palm(f.p_world_palm, f.q_world_palm, bar)
 
-    sol = least_squares(lambda x: grasp_point(x) - target, x0, bounds=([0.5, -0.4, -0.4], [2.5, 0.4, 0.4]))
+    sol = least_squares(lambda x: in_palm(x) - GRASP_AIM, x0, bounds=([0.5, -0.4, -0.4], [2.5, 0.4, 0.4]))
     return Shot(frame, float(sol.x[0]), float(sol.x[1]), float(sol.x[2]))
 
 
@@ -133,13 +137,19 @@ def _lerp(a: Shot, b: Shot, u: float, frame: int) -> Shot:
 
 
 def reach_target() -> np.ndarray:
-    """Where the shots put the hand's grasp point (palm + R @ GRASP_IN_PALM, world, m) to take the bar
-    at the handover point: the bar's axis in the middle of the palm's grasp box."""
-    from app.handover.participant import GRASP_IN_PALM, PALM_AT_HANDOVER, R_WORLD_PALM, REACH_X_M, REACH_Z_M
+    """The bar point the shots take (world, m): on the bar's axis where the robot holds it out."""
+    from app.handover.participant import GRASP_IN_PALM, PALM_AT_HANDOVER, R_WORLD_PALM
 
-    aim = np.array([sum(REACH_X_M) / 2, 0.0, sum(REACH_Z_M) / 2])
-    bar_point = np.asarray(PALM_AT_HANDOVER) + R_WORLD_PALM @ GRASP_IN_PALM  # on the bar's axis
-    return np.asarray(bar_point + R_WORLD_PALM @ (GRASP_IN_PALM - aim))
+    return np.asarray(np.asarray(PALM_AT_HANDOVER) + R_WORLD_PALM @ GRASP_IN_PALM)
+
+
+def bar_in_palm(p_world_palm: np.ndarray, q_world_palm: np.ndarray, bar: np.ndarray) -> np.ndarray:
+    """The world point ``bar`` in the palm frame of a palm pose (m; wxyz)."""
+    from app.transforms import mat_from_quat
+
+    return np.asarray(
+        mat_from_quat(np.asarray(q_world_palm)).T @ (np.asarray(bar) - np.asarray(p_world_palm))
+    )
 
 
 def reach_shots(

@@ -12,10 +12,9 @@ and reads the result back from the study's files (``session.json``, ``study.reco
 never from server state.
 
 The round is the hand's own: the robot lets go into the hand the webcam closed on the bar
-("delivered"). The page tracks ~5 frames a second here (MediaPipe's HandLandmarker on the CPU in a
-worker, ~50 ms a frame, the rest waiting on software WebGL); with the legacy GPU tracker it was ~1-2 a
-second, the hand moved in 1-2 cm steps, and in 7 runs the robot let go before the hand closed. Not
-yet steady: 3 of 5 runs delivered (README, "Webcam hand tracking in the browser").
+("delivered"). The page tracks 8-10 frames a second here (MediaPipe's HandLandmarker on the CPU in a
+worker, ~35 ms a frame, the rest waiting on software WebGL); with the legacy GPU tracker it was ~1-2 a
+second, the hand moved in 1-2 cm steps, and in 7 runs the robot let go before the hand closed.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import SMALL, TINY, BrowserKit, needs_chromium
-from handvideo import calibration_shots, mjpeg, reach_shots, reach_target
+from handvideo import GRASP_AIM, bar_in_palm, calibration_shots, mjpeg, reach_shots, reach_target
 from webkit import choose_input, launch_with_camera, serve_webcam_study
 
 from app.handover.participant import GRASP_IN_PALM
@@ -142,13 +141,14 @@ def test_own_webcam_moves_the_hand_in_a_recorded_round(tmp_path: Path) -> None:
     # the webcam hand moved: the palm travelled and the fingers changed (the video opens and closes it)
     assert float(np.ptp(p, axis=0).max()) > 0.01, np.ptp(p, axis=0)
     assert float(np.ptp(fingers, axis=0).max()) > 0.2, np.ptp(fingers, axis=0)
-    # and it went where the camera's hand went: its grasp point came onto the bar held out, within 3 cm
-    # of the planned point, and it rested out of the robot's way (the calibrated rest)
+    # and it went where the camera's hand went: the bar held out came into the middle of its grasp box,
+    # within 3 cm of the planned point, and it rested out of the robot's way (the calibrated rest)
+    aim = np.array([bar_in_palm(np.asarray(m["p"]), np.asarray(m["q"]), reach_target()) for m in tracked])
+    near = float(np.min(np.linalg.norm(aim - GRASP_AIM, axis=1)))
+    assert near < 0.03, near
     grasp = np.array(
         [np.asarray(m["p"]) + mat_from_quat(np.asarray(m["q"])) @ GRASP_IN_PALM for m in tracked]
     )
-    near = float(np.min(np.linalg.norm(grasp - reach_target(), axis=1)))
-    assert near < 0.03, near
     assert float(np.max(grasp[:, 1])) > 0.15  # at rest, 20 cm to the participant's right
     # the hand's own grab: with this participant's calibrated thresholds the video's open hand reads
     # open and its fist closed (grab is what the simulation's grasp follows)

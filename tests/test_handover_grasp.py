@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from app.hand.frame import read_track
+from app.handover.participant import bar_in_reach
 from app.handover.runner import RoundRunner, TrackDriver, run_headless
 from app.handover.tracks import COMMITTED, TRACKS_DIR
 from app.sim.world import World
@@ -73,7 +74,8 @@ class GraspLog:
         for who in ("robot", "hand"):
             if now[who] != self._held[who]:
                 left, right, n_hand, _ = w.bar_contacts(with_force=False)
-                self.events.append((w.t, who, "on" if now[who] else "off", (left, right, n_hand)))
+                reach = bar_in_reach(*w.hand_pose(), *w.bar_pose())
+                self.events.append((w.t, who, "on" if now[who] else "off", (left, right, n_hand, reach)))
                 if now[who]:
                     self._ref[who] = self._bar_in(who)
             elif now[who]:
@@ -96,12 +98,13 @@ def replay(track: str, behavior: str) -> tuple[dict, RoundRunner, GraspLog]:
 def test_every_committed_track_ends_as_it_did_with_the_mesh_hand(track: str, behavior: str) -> None:
     out, _, log = replay(track, behavior)
     assert (out["success"], out["reason"], out["failed_attempts"]) == OUTCOMES[(track, behavior)]
-    # every weld engaged on real contacts: both pads for the robot, two or more links for the hand
-    for _, who, change, (left, right, n_hand) in log.events:
+    # every weld engaged on real contacts: both pads for the robot; for the hand two or more links, or
+    # one with the bar across the palm's grasp box
+    for _, who, change, (left, right, n_hand, reach) in log.events:
         if change == "on" and who == "robot":
             assert left and right
         if change == "on" and who == "hand":
-            assert n_hand >= 2
+            assert n_hand >= 2 or (n_hand == 1 and reach), (n_hand, reach)
     # and held: the bar stays where it was in the holder's grip while the weld is on
     assert log.max_drift_m["robot"] < 0.005
     assert log.max_drift_m["hand"] < 0.005

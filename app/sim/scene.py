@@ -60,7 +60,8 @@ class AssetError(RuntimeError):
 
 @dataclass(frozen=True, slots=True)
 class HandServo:
-    """Position servo gains of the iCub finger joints (N m/rad, N m s/rad) and the palm weld."""
+    """Position servo gains of the iCub finger joints (N m/rad, N m s/rad), their torque limit (N m) and
+    the palm weld."""
 
     kp: float = 0.4
     kv: float = 0.004
@@ -71,6 +72,12 @@ class HandServo:
     # servo targets stay this far inside the joint limits (rad): a finger commanded to its limit would
     # rest on it, a limit constraint every step for each of the 11 joints
     limit_inset_rad: float = 0.01
+    # the most a finger servo gives (N m; None: no limit): 0.1 N m is ~2 N at a 5 cm fingertip. Without
+    # it a finger that met the bar first (the pinky, as people close a fist) pressed it with its full
+    # position error (kp 0.4 N m/rad) and pushed the compliant robot's gripper past alpha before the hand
+    # held the bar: a webcam hand's grab on the bar, 16 of 46 delivered (e2e round settings, 6-30
+    # tracked frames/s), with the limit 46 of 46 (tests/test_webcam_take.py)
+    max_torque_nm: float | None = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -324,6 +331,9 @@ def build_spec(cfg: SceneConfig = SceneConfig(), scene_xml: Path = SCENE_XML) ->
             act = spec.add_actuator(name=full, target=full, trntype=mujoco.mjtTrn.mjTRN_JOINT)
             act.set_to_position(kp=cfg.servo.kp, kv=cfg.servo.kv)
             act.ctrlrange = np.array([lo + cfg.servo.limit_inset_rad, hi - cfg.servo.limit_inset_rad])
+            if cfg.servo.max_torque_nm is not None:
+                act.forcelimited = True
+                act.forcerange = np.array([-cfg.servo.max_torque_nm, cfg.servo.max_torque_nm])
     if cfg.explicit_pairs:
         _explicit_pairs(spec)
     return spec

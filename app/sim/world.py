@@ -13,6 +13,7 @@ import numpy as np
 
 from app.control.model import ARM_JOINTS, RobotState
 from app.hand.frame import ICUB_JOINTS
+from app.handover.participant import bar_in_reach
 from app.sim import palette
 from app.sim.scene import HAND_PALM_BODY, HAND_PREFIX, SceneConfig, build_model
 from app.sim.visuals import SceneVisuals
@@ -334,7 +335,9 @@ class World:
         """Grasp assist: weld the bar to a holder that really closed on it, release when it opens.
 
         The robot holds the bar once its gripper is commanded closed and both finger pads touch the bar;
-        the hand once its grab strength is >= 0.5 and at least two of its links touch the bar. Each weld
+        the hand once its grab strength is >= 0.5 and at least two of its links touch the bar, or one
+        does with the bar's axis across the palm's grasp box (``app.handover.participant.bar_in_reach``:
+        the fingers close around it; the finger that meets it first alone would push it away). Each weld
         is released as soon as its holder opens (gripper command open, grab < 0.35). Contacts stay
         real: the weld only removes slip, which friction alone cannot hold reliably with the soft,
         mesh-based iCub fingers.
@@ -357,7 +360,9 @@ class World:
             if self.hand_holding and hand_grab < 0.35:
                 self.hand_holding = False
                 d.eq_active[self._eq_grasp_hand] = 0
-            elif not self.hand_holding and hand_grab >= 0.5 and n_hand >= 2:
+            elif not self.hand_holding and hand_grab >= 0.5 and (
+                n_hand >= 2 or (n_hand == 1 and bar_in_reach(*self.hand_pose(), *self.bar_pose()))
+            ):
                 self._engage(self._eq_grasp_hand, self.hand_body)
                 self.hand_holding = True
 
