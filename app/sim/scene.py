@@ -75,8 +75,9 @@ class HandServo:
     # the most a finger servo gives (N m; None: no limit): 0.1 N m is ~2 N at a 5 cm fingertip. Without
     # it a finger that met the bar first (the pinky, as people close a fist) pressed it with its full
     # position error (kp 0.4 N m/rad) and pushed the compliant robot's gripper past alpha before the hand
-    # held the bar: a webcam hand's grab on the bar, 16 of 46 delivered (e2e round settings, 6-30
-    # tracked frames/s), with the limit 46 of 46 (tests/test_webcam_take.py)
+    # held the bar. The real webcam hand closing on the bar, headless, at 21 tracked-frame rates and
+    # phases (5-30 frames/s; the browser test's round settings): compliant 5 of 21 delivered without the
+    # limit, 21 of 21 with it; rigid 21 of 21 either way (README, Grasp mechanics)
     max_torque_nm: float | None = 0.1
 
 
