@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from app.hand.calibration import Calibration, CalibrationError, apply_calibration, calibrate
+from app.hand.filters import GrabHoldConfig
 from app.hand.landmark_socket import LandmarkSocketSource
 from app.hand.landmarks import read_landmark_recording
 from app.hand.pipeline import HandConfig, pipeline_for
@@ -144,7 +145,8 @@ def test_closing_the_hand_in_place_keeps_the_simulated_hand_in_place() -> None:
     open_hand, fist, _ = _poses()
     cal = calibrate(open_hand, fist)
     assert cal.fist_curl_rad is not None and float(np.linalg.norm(cal.fist_shift_m)) > 0.05
-    cfg = apply_calibration(HandConfig(), cal)
+    # the calibration's own effect, without the camera pipelines' grab steadying (test_hand_grab_hold)
+    cfg = dataclasses.replace(apply_calibration(HandConfig(), cal), camera_grab_hold=GrabHoldConfig())
     plain = dataclasses.replace(cfg, retarget=dataclasses.replace(cfg.retarget, fist_shift_m=(0.0, 0.0, 0.0)))
     travel = {}
     for name, c in (("plain", plain), ("corrected", cfg)):
@@ -152,7 +154,7 @@ def test_closing_the_hand_in_place_keeps_the_simulated_hand_in_place() -> None:
         frames = [(s.index, pipe.process(s)) for s in read_landmark_recording(REC).samples]
         closing = [f for i, f in frames if 243 <= i <= 262]
         assert closing[0].grab < 0.5 < closing[-1].grab  # it does close
-        travel[name] = float(np.linalg.norm(closing[-1].p_world_palm - closing[0].p_world_palm))
+        travel[name] = max(float(np.linalg.norm(f.p_world_palm - closing[0].p_world_palm)) for f in closing)
     assert travel["plain"] > 0.15, travel
     assert travel["corrected"] < 0.55 * travel["plain"], travel
     # and a hand that moved between the poses is asked to try again

@@ -11,6 +11,12 @@ for ``hold_s``, after which frames are marked untracked; a measurement that jump
 ``max_jump_m`` from the last accepted one while tracking is rejected as a dropout; the first
 measurement after an untracked span resets the filters, so the output starts where the hand is
 instead of gliding there from where it was lost.
+
+``GrabHold`` steadies a camera hand's grab: a monocular tracker reads a hand's depth from its shape,
+so a hand closing (or opening) in place seems to move several cm (the calibration takes the shift
+back where it was measured, not everywhere); while the fingers curl or open fast the palm pose stays
+where it was when that began, and afterwards the difference fades slowly, slower than the robot's
+release threshold alpha (the "pinch stabilisation" of VR hand tracking).
 """
 
 from __future__ import annotations
@@ -21,9 +27,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.hand.retarget import ICUB_LOWER, ICUB_UPPER, Retargeted
-from app.transforms import F64, quat_from_mat
+from app.transforms import F64, quat_conj, quat_from_mat, quat_mul
 
-__all__ = ["FilterConfig", "FilterOutput", "OneEuroConfig", "OneEuroQuat", "OneEuroVec", "TrackingFilter"]
+__all__ = [
+    "FilterConfig",
+    "FilterOutput",
+    "GrabHold",
+    "GrabHoldConfig",
+    "OneEuroConfig",
+    "OneEuroQuat",
+    "OneEuroVec",
+    "TrackingFilter",
+]
 
 
 @dataclass(frozen=True)
@@ -249,4 +264,109 @@ class TrackingFilter:
         self._last_t = t_s
         self._raw_p = m.p_world_palm
         self._out = FilterOutput(True, p, q_palm, fingers, m.grab, m.pinch, m.keypoints_world, status)
+        return self._out
+
+
+@dataclass(frozen=True)
+class GrabHoldConfig:
+    """Grab steadying (module docstring; camera input).
+
+    rate_rad_s: the fingers' curl (the mean flexion of the index, middle and little fingers' joints)
+        changing faster than this (rad/s) holds the palm pose where it was (0: off).
+    settle_s: the hold ends once the curl has changed slower than that for this long (s), or
+        ``max_s`` after it began.
+    return_mps, return_rad_s: the speeds (m/s, rad/s; world) at which the held pose's offset from the
+        measured one fades after the hold.
+    """
+
+    rate_rad_s: float = 0.0
+    settle_s: float = 0.15
+    max_s: float = 0.8
+    return_mps: float = 0.03
+    return_rad_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("rate_rad_s", "settle_s", "max_s", "return_mps", "return_rad_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"GrabHoldConfig.{name} must be a number >= 0, got {v!r}")
+        if self.return_mps <= 0 or self.return_rad_s <= 0:
+            raise ValueError("GrabHoldConfig.return_mps and return_rad_s must be > 0")
+
+
+#: The iCub joints whose mean is the curl (index, middle and little fingers' flexion; ``ICUB_JOINTS``).
+_CURL_JOINTS = slice(5, 11)
+
+
+def _shrink(q: F64, by_rad: float) -> F64:
+    """The rotation ``q`` (wxyz) with its angle reduced by ``by_rad`` (not below 0)."""
+    w = min(1.0, abs(float(q[0])))
+    angle = 2.0 * math.acos(w)
+    if angle <= by_rad or angle < 1e-9:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    axis = (q[1:] if q[0] >= 0 else -q[1:]) / math.sin(angle / 2.0)
+    half = (angle - by_rad) / 2.0
+    return np.concatenate([[math.cos(half)], math.sin(half) * axis])
+
+
+class GrabHold:
+    """Stateful grab steadying of filtered palm poses (m, wxyz; world); ``update`` once per frame."""
+
+    def __init__(self, cfg: GrabHoldConfig) -> None:
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self._t: float | None = None
+        self._curl = 0.0
+        self._out: tuple[F64, F64] | None = None
+        self._anchor: tuple[F64, F64] | None = None
+        self._since = 0.0
+        self._calm_since: float | None = None
+        self._dp = np.zeros(3)
+        self._dq = np.array([1.0, 0.0, 0.0, 0.0])  # shown = dq * measured
+
+    @property
+    def holding(self) -> bool:
+        """True while the palm is held (the fingers are curling or opening)."""
+        return self._anchor is not None
+
+    def update(self, t_s: float, tracked: bool, fingers: F64, p_world: F64, q_world: F64) -> tuple[F64, F64]:
+        """The palm pose to show for a measured one (m, wxyz; world) and its iCub finger joints (rad)."""
+        cfg = self.cfg
+        if cfg.rate_rad_s <= 0.0 or not tracked:
+            self.reset()
+            return p_world, q_world
+        curl = float(np.mean(fingers[_CURL_JOINTS]))
+        if self._t is None or self._out is None:
+            self._t, self._curl, self._out = t_s, curl, (p_world, q_world)
+            return self._out
+        dt = t_s - self._t
+        if dt <= 0.0:
+            return self._out
+        fast = abs(curl - self._curl) / dt > cfg.rate_rad_s
+        self._t, self._curl = t_s, curl
+        if self._anchor is None and fast:
+            self._anchor, self._since, self._calm_since = self._out, t_s, None
+        if self._anchor is not None:
+            if fast:
+                self._calm_since = None
+            elif self._calm_since is None:
+                self._calm_since = t_s
+            done = t_s - self._since >= cfg.max_s or (
+                self._calm_since is not None and t_s - self._calm_since >= cfg.settle_s
+            )
+            if not done:
+                self._out = self._anchor
+                return self._out
+            p_a, q_a = self._anchor
+            self._dp = p_a - p_world
+            self._dq = quat_mul(q_a, quat_conj(q_world))
+            self._anchor = None
+        n = float(np.linalg.norm(self._dp))
+        if n > 0.0:
+            self._dp = self._dp * (max(0.0, n - cfg.return_mps * dt) / n)
+        self._dq = _shrink(self._dq, cfg.return_rad_s * dt)
+        q = quat_mul(self._dq, q_world)
+        self._out = (p_world + self._dp, q / np.linalg.norm(q))
         return self._out

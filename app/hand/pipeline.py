@@ -21,13 +21,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from app.hand.filters import FilterConfig, TrackingFilter
+from app.hand.filters import FilterConfig, GrabHold, GrabHoldConfig, TrackingFilter
 from app.hand.frame import HandFrame, Side
 from app.hand.landmarks import LandmarkConfig
 from app.hand.mapping import CAMERA_ANCHOR, LEAP_ANCHOR, Anchor, mirror_observation
 from app.hand.observation import DeviceSample, HandObservation, other_side
 from app.hand.retarget import RetargetConfig, retarget
-from app.transforms import F64, quat_from_mat
+from app.transforms import F64, mat_from_quat, quat_from_mat
 
 __all__ = ["HANDSHAKE_R_WORLD_PALM", "HandConfig", "HandPipeline", "default_palm_rotation", "pipeline_for"]
 
@@ -56,6 +56,7 @@ class HandConfig:
     leap_anchor, camera_anchor: device-to-world mappings of Leap frames and camera landmarks.
     landmarks: how MediaPipe records become camera-frame observations.
     retarget, filter: see ``app.hand.retarget`` and ``app.hand.filters``.
+    camera_grab_hold: the camera pipelines' grab steadying (``app.hand.filters.GrabHold``).
     """
 
     sim_side: Side = "right"
@@ -67,6 +68,7 @@ class HandConfig:
     landmarks: LandmarkConfig = field(default_factory=LandmarkConfig)
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    camera_grab_hold: GrabHoldConfig = field(default_factory=lambda: GrabHoldConfig(rate_rad_s=1.5))
 
     def __post_init__(self) -> None:
         for name, allowed in (
@@ -135,10 +137,13 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
 class HandPipeline:
     """Turns one source's DeviceSamples into HandFrames (stateful: feed samples in time order)."""
 
-    def __init__(self, config: HandConfig, anchor: Anchor, source: str) -> None:
+    def __init__(
+        self, config: HandConfig, anchor: Anchor, source: str, grab_hold: GrabHoldConfig | None = None
+    ) -> None:
         self.config = config
         self.anchor = anchor
         self.source = source
+        self._hold = GrabHold(grab_hold or GrabHoldConfig())
         R0 = default_palm_rotation(config.sim_side)
         self._filter = TrackingFilter(config.filter, np.asarray(anchor.p_world_rest), quat_from_mat(R0))
         self._hand_id: int | None = None
@@ -147,6 +152,7 @@ class HandPipeline:
     def reset(self) -> None:
         """Forget the current track (e.g. after a reconnect)."""
         self._filter.reset()
+        self._hold.reset()
         self._hand_id = None
 
     def _world_side(self, h: HandObservation) -> Side:
@@ -192,21 +198,29 @@ class HandPipeline:
                 self._side = side
                 self._hand_id = h.hand_id
         out = self._filter.update(sample.t_s, measured)
+        raw = measured.fingers if measured is not None else out.fingers  # the curl before its filter lags
+        p, q = self._hold.update(sample.t_s, out.tracked, raw, out.p_world_palm, out.q_world_palm)
+        kp = out.keypoints_world
+        if kp is not None and (p is not out.p_world_palm or q is not out.q_world_palm):
+            # the hand's points turn and move with the palm (world frame, about the palm)
+            R = mat_from_quat(q) @ mat_from_quat(out.q_world_palm).T
+            kp = (kp - out.p_world_palm) @ R.T + p
         return HandFrame(
             t_s=sample.t_s,
             tracked=out.tracked,
             side=self._side,
-            p_world_palm=out.p_world_palm,
-            q_world_palm=out.q_world_palm,
+            p_world_palm=p,
+            q_world_palm=q,
             fingers=out.fingers,
             grab=out.grab,
             pinch=out.pinch,
             source=self.source,
-            keypoints_world=out.keypoints_world,
+            keypoints_world=kp,
         )
 
 
 def pipeline_for(kind: Literal["leap", "camera"], config: HandConfig, source: str) -> HandPipeline:
     """A pipeline with the anchor of a device kind."""
-    anchor = config.leap_anchor if kind == "leap" else config.camera_anchor
-    return HandPipeline(config, anchor, source)
+    if kind == "leap":
+        return HandPipeline(config, config.leap_anchor, source)
+    return HandPipeline(config, config.camera_anchor, source, config.camera_grab_hold)
