@@ -154,8 +154,12 @@ def measure(t: np.ndarray, p: np.ndarray, closure: np.ndarray) -> dict[str, list
 def fit_recordings(root: Path = RECORDINGS) -> tuple[Fit, dict[str, dict[str, int]]]:
     """Fit every quantity over every real recording under ``root``; also returns how many values each
     recording gave (``{file: {quantity: n}}``)."""
+    from app.hand.filters import GrabHoldConfig
+    from app.hand.pipeline import HandConfig
     from app.hand.sources import open_source
 
+    # the people's own motion: the camera pipelines' grab steadying (a display aid) off
+    config = HandConfig(camera_grab_hold=GrabHoldConfig())
     values: dict[str, list[float]] = {q: [] for q in QUANTITIES}
     per: dict[str, dict[str, int]] = {}
     # the hand recordings (Leap, MediaPipe landmarks); not the README, nor the hand video beside them
@@ -163,7 +167,7 @@ def fit_recordings(root: Path = RECORDINGS) -> tuple[Fit, dict[str, dict[str, in
     for path in sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() not in skip):
         if path.name in DUPLICATES or path.name in NOT_TAKES:
             continue
-        src = open_source(path)
+        src = open_source(path, config)
         src.open()
         try:
             frames = list(src)
