@@ -367,6 +367,9 @@ class GrabHold:
         if n > 0.0:
             self._dp = self._dp * (max(0.0, n - cfg.return_mps * dt) / n)
         self._dq = _shrink(self._dq, cfg.return_rad_s * dt)
+        if not self._dp.any() and self._dq[0] == 1.0:
+            self._out = (p_world, q_world)  # nothing held back: the measured pose itself
+            return self._out
         q = quat_mul(self._dq, q_world)
         self._out = (p_world + self._dp, q / np.linalg.norm(q))
         return self._out
