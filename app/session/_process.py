@@ -9,9 +9,11 @@ The child opens the participant (its store lock lives and dies with the process)
 a :class:`~app.session.FeedDriver` over its own :class:`~app.hand.gizmo.GizmoSource` and a
 :class:`~app.session.QueuedAnswers`, and runs it; a reader thread applies what the parent sends (a
 command, a hand pose, answers, a hand input to open, whether a page is attached). The run's ``on_tick``
-sends a snapshot at most ``publish_hz`` times a second (at once when the phase, round, status cue or
-anything a page shows changes), and only then draws the scene (:meth:`SceneVisuals.frame`): the World
-is read in its owner's thread. Events go as they happen; the pacer's lateness every 0.25 s.
+sends a snapshot ``publish_hz`` times a second on average (on the control ticks: at 100 Hz control,
+60 Hz is 2, 2, 1 ticks apart; at once when the phase, round, status cue or anything a page shows
+changes), and only then draws the scene (:meth:`SceneVisuals.frame`): the World is read in its owner's
+thread. The parent's scene worker pushes each snapshot as it arrives (``SceneWorker.kick``). Events
+go as they happen; the pacer's lateness every 0.25 s.
 
 Transport: one ``multiprocessing`` Pipe per session carrying pickled tuples. A snapshot with its scene
 is ~4 kB; measured (``python -m bench web``) a send + receive costs tens of microseconds, below the
@@ -56,7 +58,7 @@ from study.config import StudyConfig
 from study.questionnaire import Questionnaire
 from study.store import StoreError, StudyStore
 
-__all__ = ["RelayedGizmo", "RunProcess", "SessionSpec", "process_context"]
+__all__ = ["RelayedGizmo", "RunProcess", "SessionSpec", "next_due", "process_context"]
 
 #: The spec of the page's own mouse controls (the parent's gizmo, relayed) among hand inputs.
 GIZMO_INPUT = "gizmo"
@@ -79,6 +81,15 @@ class SessionSpec:
     pause_when_detached: bool = True
     publish_hz: float = 0.0
     look: str = "iss"
+
+
+def next_due(due: float, now: float, period: float) -> float:
+    """When the snapshot after the one sent at ``now`` (s) is due, the last one having been due at
+    ``due``: a period after ``due``, so that the rate holds on average (on a 10 ms control grid 60 Hz is
+    2, 2, 1 ticks apart; "at least a period after the last" would give 50 Hz), but never more than a
+    period from ``now`` (a change sent early) and never in the past (after a stall: no burst)."""
+    nxt = due + period
+    return now + period if nxt <= now - period else min(nxt, now + period)
 
 
 def process_context() -> Any:
@@ -349,7 +360,7 @@ def _child_main(conn: Any, spec: SessionSpec) -> None:
     attached = threading.Event()
     mouse = FeedDriver(gizmo, "gizmo", owns_source=False)
     period = 1.0 / spec.publish_hz if spec.publish_hz > 0 else 0.0
-    state: dict[str, Any] = {"sent": -1.0, "key": None, "resets": gizmo.resets, "late_t": 0.0, "late_n": 0}
+    state: dict[str, Any] = {"due": -1.0, "key": None, "resets": gizmo.resets, "late_t": 0.0, "late_n": 0}
     holder: list[ParticipantRun] = []
     visuals: list[SceneVisuals] = []
 
@@ -366,8 +377,9 @@ def _child_main(conn: Any, spec: SessionSpec) -> None:
             state["resets"] = gizmo.resets
             f = gizmo.current()
             send(("gizmo", f.p_world_palm, f.q_world_palm, float(f.grab)))
-        if key != state["key"] or now - state["sent"] >= period - 1e-3:
-            state["key"], state["sent"] = key, now
+        if key != state["key"] or now >= state["due"] - 1e-3:
+            state["key"] = key
+            state["due"] = next_due(state["due"], now, period)
             frame = visuals[0].frame(run.world.m, run.world.d, snap.seq, snap.hand_tracked, run.clock.now())
             hand = run.hand
             uses = isinstance(hand, FeedDriver) and hand.source is gizmo

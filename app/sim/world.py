@@ -360,8 +360,10 @@ class World:
             if self.hand_holding and hand_grab < 0.35:
                 self.hand_holding = False
                 d.eq_active[self._eq_grasp_hand] = 0
-            elif not self.hand_holding and hand_grab >= 0.5 and (
-                n_hand >= 2 or (n_hand == 1 and bar_in_reach(*self.hand_pose(), *self.bar_pose()))
+            elif (
+                not self.hand_holding
+                and hand_grab >= 0.5
+                and (n_hand >= 2 or (n_hand == 1 and bar_in_reach(*self.hand_pose(), *self.bar_pose())))
             ):
                 self._engage(self._eq_grasp_hand, self.hand_body)
                 self.hand_holding = True

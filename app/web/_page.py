@@ -173,6 +173,7 @@ class ParticipantView:
         self._screen_key: tuple[Any, ...] | None = None
         self._modal: Any = None
         self._next_hud = 0.0
+        self._shown_snap: RunSnapshot | None = None
         #: page clock times (s) at which the eye camera is sent again: viser's client can lose a camera
         #: set that arrives while its canvas mounts (the view then looks elsewhere, for good)
         self._camera_resend: list[float] | None = None
@@ -311,9 +312,18 @@ class ParticipantView:
         if self._camera_resend and now >= self._camera_resend[0]:
             self._camera_resend.pop(0)
             self.app.set_eye_camera(self.client)
+        p = self._palm()
+        if (
+            snap is self._shown_snap
+            and now < self._next_hud
+            and self._screen_for(snap) == self._screen_key
+            and self._halo.position is not None
+            and np.linalg.norm(np.subtract(self._halo.position, p)) <= 1e-4
+        ):
+            return  # nothing new (the worker also refreshes when another session's frame arrives)
+        self._shown_snap = snap
         with self.client.atomic():
             self._stream.push(snap.scene)
-            p = self._palm()
             if self._halo.position is None or np.linalg.norm(np.subtract(self._halo.position, p)) > 1e-4:
                 self._halo.position = p
             if now >= self._next_hud or self._screen_for(snap) != self._screen_key:

@@ -43,7 +43,10 @@ __all__ = ["SceneWorker", "WebApp", "serve"]
 
 
 class SceneWorker:
-    """One thread per server: calls ``update(now)`` at ``rate_hz`` inside ``server.atomic()``.
+    """One thread per server: calls ``update(now)`` at ``rate_hz`` inside ``server.atomic()``, and
+    also soon after each :meth:`kick` (a session process published a frame), at most every half
+    period: frames that arrive on their own clock are pushed as they come instead of being sampled
+    (two 60 Hz clocks beat: a fixed-rate worker shows ~5 of every 6 frames).
 
     ``frame_s`` keeps the duration (s) of the latest frames, for the benchmark and the dashboard.
     """
@@ -55,8 +58,10 @@ class SceneWorker:
             raise ValueError(f"scene_rate_hz: {rate_hz} Hz is outside 1..240")
         self.server = server
         self.period_s = 1.0 / rate_hz
+        self.min_gap_s = 0.5 * self.period_s
         self._update = update
         self._stop = threading.Event()
+        self._kicked = threading.Event()
         self.frames = 0
         self.frame_s = np.zeros(1024)
         self.errors: list[str] = []
@@ -67,12 +72,34 @@ class SceneWorker:
 
     def stop(self) -> None:
         self._stop.set()
+        self._kicked.set()
         self._thread.join(2.0)
+
+    def kick(self) -> None:
+        """Something new to show: refresh now, or ``min_gap_s`` after the last refresh (any thread)."""
+        self._kicked.set()
+
+    def _wait(self, t0: float, next_t: float) -> bool:
+        """Until ``next_t`` (the clock; False) or a kick (True), but never sooner than ``min_gap_s``
+        after ``t0``."""
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            if now >= next_t:
+                return False
+            if self._kicked.is_set():
+                gap = t0 + self.min_gap_s - now
+                if gap <= 0:
+                    return True
+                self._stop.wait(min(gap, next_t - now))
+                continue
+            self._kicked.wait(next_t - now)
+        return False
 
     def _run(self) -> None:
         next_t = time.perf_counter()
         while not self._stop.is_set():
             t0 = time.perf_counter()
+            self._kicked.clear()  # what arrives from here on gets the next refresh
             try:
                 with self.server.atomic():
                     self._update(t0)
@@ -83,11 +110,10 @@ class SceneWorker:
             self.frame_s[self.frames % len(self.frame_s)] = time.perf_counter() - t0
             self.frames += 1
             next_t += self.period_s
-            delay = next_t - time.perf_counter()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
+            if next_t <= time.perf_counter():
                 next_t = time.perf_counter()  # never try to catch up on missed frames
+            elif self._wait(t0, next_t):
+                next_t = time.perf_counter()  # a kick's refresh: the clock's next one a period later
 
 
 @dataclass
@@ -312,6 +338,8 @@ def serve(
         SceneWorker(p_server, participants.update, scene_rate_hz, "scene-participant"),
         SceneWorker(e_server, experimenter.update, scene_rate_hz, "scene-experimenter"),
     ]
+    # session processes publish on their own clock: push each frame as it comes (SceneWorker)
+    manager.on_frame = app.workers[0].kick
     for w in app.workers:
         w.start()
     if verbose:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -96,8 +97,10 @@ class WebSession:
         isolation: Isolation = "thread",
         store: StudyStore | None = None,
         publish_hz: float = 0.0,
+        on_frame: Callable[[], None] | None = None,
     ) -> None:
         self.id = participant if isinstance(participant, str) else participant.id
+        self._on_frame = on_frame
         self.isolation: Isolation = isolation
         self.answers: Any
         self.plots = _Series(plot_points, 2)  # t_s, gripper error (m), interaction force (N)
@@ -302,7 +305,10 @@ class WebSession:
             self._on_event(self, ev)
 
     def _sample(self, snap: RunSnapshot) -> None:
-        """Plot samples from the run's snapshots (in the run's thread, or the relay's; cheap)."""
+        """Plot samples from the run's snapshots (in the run's thread, or the relay's; cheap); a
+        session process's frame is then announced (``on_frame``)."""
+        if self._on_frame is not None:
+            self._on_frame()
         key = (snap.phase, snap.round_index, snap.attempt)
         if key != self._plot_phase:
             self._plot_phase = key
@@ -369,9 +375,15 @@ class SessionManager:
         self._starting: set[str] = set()  # session processes being started (outside the lock)
         self._lock = threading.Lock()
         self.notices: collections.deque[tuple[float, str, str]] = collections.deque(maxlen=300)
+        #: called (in a relay thread) when a session process has published a frame: the scene worker's kick
+        self.on_frame: Callable[[], None] | None = None
 
     def notice(self, text: str, level: str = "info") -> None:
         self.notices.append((time.time(), level, text))
+
+    def _frame(self) -> None:
+        if self.on_frame is not None:
+            self.on_frame()
 
     def _session_event(self, s: WebSession, ev: Event) -> None:
         if ev.level != "info":
@@ -459,7 +471,7 @@ class SessionManager:
                 s = WebSession(
                     code, self.cfg, self.visuals, self.make_round, self._session_event,
                     pause_when_detached=self.pause_when_detached, isolation="process", store=self.store,
-                    publish_hz=self.publish_hz,
+                    publish_hz=self.publish_hz, on_frame=self._frame,
                 )  # fmt: skip
             except StoreError as exc:
                 self.notice(f"join refused for {_shown(code)}: {exc}", "warning")
