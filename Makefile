@@ -14,7 +14,7 @@ CLIENT_INPUTS := app/web/client/make_client.py app/web/client/install_mediapipe.
 $(PIP_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e '.[test,ray]'
 	touch $(PIP_STAMP)
 
 # make_client.py keeps its own stamp (viser version + hash of patch and sources): it rebuilds only when
