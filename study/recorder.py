@@ -221,21 +221,39 @@ class RoundRecorder:
         decimals (0.1 um) and quaternion components to ``TF_DECIMALS_Q`` (1e-8), which makes the
         file a quarter smaller (bench/bench_foxglove.py); full-precision poses are in ``/robot``,
         ``/object`` and ``/hand``."""
-        log_ns = self._log_ns("/tf", t_s)
-        stamp = messages.Time(sec=log_ns // NS_PER_S, nsec=log_ns % NS_PER_S)
-        items = []
+        parents, children, ps, qs = [], [], [], []
         for parent, child, p, q in transforms:
             if len(p) != 3 or len(q) != 4:
                 raise RecorderError(f"/tf {parent}->{child}: expected p_xyz[3] and q_wxyz[4]")
-            items.append(
-                messages.FrameTransform(
-                    timestamp=stamp,
-                    parent_frame_id=parent,
-                    child_frame_id=child,
-                    translation=messages.Vector3(*(round(float(v), TF_DECIMALS_M) for v in p)),
-                    rotation=messages.Quaternion(*(round(float(q[i]), TF_DECIMALS_Q) for i in (1, 2, 3, 0))),
-                )
-            )
+            parents.append(parent)
+            children.append(child)
+            ps.append(p)
+            qs.append(q)
+        n = len(children)
+        p_all, q_all = np.array(ps, float).reshape(n, 3), np.array(qs, float).reshape(n, 4)
+        self._log_tf(t_s, parents, children, p_all, q_all)
+
+    def log_frames(
+        self, t_s: float, parent: str, children: Sequence[str], p_xyz: np.ndarray, q_wxyz: np.ndarray
+    ) -> None:
+        """:meth:`log_transforms` for frames of one ``parent``: positions (N, 3) m and wxyz orientations
+        (N, 4) of ``children`` (N names) in it, as arrays (rounded in one numpy call each)."""
+        p, q = np.asarray(p_xyz, float), np.asarray(q_wxyz, float)
+        n = len(children)
+        if p.shape != (n, 3) or q.shape != (n, 4):
+            raise RecorderError(f"/tf {parent}: expected p_xyz ({n}, 3) and q_wxyz ({n}, 4)")
+        self._log_tf(t_s, [parent] * n, children, p, q)
+
+    def _log_tf(
+        self, t_s: float, parents: Sequence[str], children: Sequence[str], p: np.ndarray, q: np.ndarray
+    ) -> None:
+        log_ns = self._log_ns("/tf", t_s)
+        stamp = messages.Time(sec=log_ns // NS_PER_S, nsec=log_ns % NS_PER_S)
+        ps = np.round(p, TF_DECIMALS_M).tolist()
+        qs = np.round(q[:, (1, 2, 3, 0)], TF_DECIMALS_Q).tolist()  # Foxglove's x, y, z, w
+        tf, v3, quat = messages.FrameTransform, messages.Vector3, messages.Quaternion
+        rows = zip(parents, children, ps, qs, strict=True)
+        items = [tf(stamp, a, b, v3(*pp), quat(*qq)) for a, b, pp, qq in rows]
         self.log("/tf", t_s, messages.FrameTransforms(items))
 
     def _log_ns(self, channel: str, t_s: float) -> int:

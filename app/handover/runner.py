@@ -510,7 +510,8 @@ class RoundRunner:
                 ),
             )
             # every moving body that is drawn (the frames of /scene's entities), world -> body
-            rec.log_transforms(t, foxglove.frames(w.visuals, *w.body_poses(w.visuals.frame_bodies)))
+            v = w.visuals
+            rec.log_frames(t, foxglove.WORLD_FRAME, v.frame_names, *w.body_poses(v.frame_bodies))
 
 
 def run_headless(
