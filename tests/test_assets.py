@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from app.hand.frame import ICUB_JOINTS
+from app.sim import scene
 from app.sim.scene import ASSETS_DIR, AssetError, HandServo, SceneConfig, build_model, load_hand_spec
 from app.sim.world import World
 
@@ -144,6 +145,21 @@ def test_hand_collides_through_primitives_that_enclose_its_meshes(side: str) -> 
             # a bounding capsule, not a loose one: some vertex touches its surface
             assert np.max(np.hypot(np.hypot(v[:, 0], v[:, 1]), v[:, 2] - z)) > size[0] - 1e-4
     assert capsules == 9  # every phalanx; the palm, the thumb's metacarpus and the index block are boxes
+
+
+def test_the_committed_hand_fit_is_the_fit_of_the_installed_hand(tmp_path: Path) -> None:
+    """app/sim/hand_collision.json (what every process reads instead of fitting) holds exactly what
+    the fit gives now for the installed icub-models files, under their key; a stale key is not used."""
+    assert scene._stored_fit(scene.hand_fit_key()) is not None, "run: python -m app.sim.scene"
+    stored = scene._stored_fit(scene.hand_fit_key())
+    fresh = scene.fit_hand_collision()
+    assert stored is not None and stored.keys() == fresh.keys()
+    for link, p in fresh.items():
+        s = stored[link]
+        assert s.kind == p.kind, link
+        for a, b in ((s.pos, p.pos), (s.quat, p.quat), (s.size, p.size)):
+            assert np.array_equal(a, b), link  # exact: JSON keeps every double
+    assert scene._stored_fit("0" * 64) is None
 
 
 def test_contacts_are_explicit_pairs_with_the_bar_only() -> None:

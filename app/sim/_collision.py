@@ -15,9 +15,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.optimize import minimize
-from scipy.spatial import ConvexHull
-from scipy.spatial.transform import Rotation
 
 from app.transforms import F64, quat_from_mat
 
@@ -76,6 +73,8 @@ def principal_axes(v: F64) -> tuple[F64, F64]:
 
 def _hull_2d(p: F64) -> F64:
     """Vertices of the 2-D convex hull of ``p`` (n, 2), counter-clockwise."""
+    from scipy.spatial import ConvexHull  # scipy only where a fit runs (the committed fit needs none)
+
     return p[ConvexHull(p).vertices]
 
 
@@ -141,6 +140,8 @@ def _capsule_along(v: F64, R: F64) -> Primitive:
 
 def _refine(R0: F64, volume: Callable[[F64], float]) -> F64:
     """The frame near ``R0`` (a local search over small rotations) that minimizes ``volume(R)``."""
+    from scipy.optimize import minimize
+    from scipy.spatial.transform import Rotation
 
     def f(w: F64) -> float:
         return volume(R0 @ Rotation.from_rotvec(w).as_matrix())
@@ -159,6 +160,10 @@ def _refine(R0: F64, volume: Callable[[F64], float]) -> F64:
 def fit_capsule(v: F64) -> Primitive:
     """The smallest bounding capsule of ``v`` found from its principal axis: a local search tilts the
     axis (two angles; see ``_capsule_along`` for the radius and the segment)."""
+    from scipy.optimize import minimize
+    from scipy.spatial import ConvexHull
+    from scipy.spatial.transform import Rotation
+
     c, R0 = principal_axes(v)
     hull = v[ConvexHull(v).vertices] - c  # the hull's vertices bound exactly what all vertices do
 
@@ -187,6 +192,8 @@ def fit_box(v: F64) -> Primitive:
     """The smallest bounding box of ``v`` found from its principal axes: z starts as the direction of
     least spread (a plate's normal), x and y as the sides of the smallest-area rectangle around the
     vertices seen along it (rotating calipers); a local search over all three axes then refines it."""
+    from scipy.spatial import ConvexHull
+
     c, R = principal_axes(v)
     hull = v[ConvexHull(v).vertices] - c
     p = hull @ R

@@ -23,6 +23,8 @@ the same parameters, and no broad phase over the bodies).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import re
 import sys
 import sysconfig
@@ -168,8 +170,59 @@ def _quat_mat(q: np.ndarray) -> np.ndarray:
     return out.reshape(3, 3)
 
 
+#: The fit of the installed icub-models hand, committed (``python -m app.sim.scene`` writes it): a
+#: process then reads 14 primitives instead of fitting them (~0.15 s, and ~0.15 s importing SciPy's
+#: optimizer); used only while its key matches the files the fit reads (``hand_fit_key``).
+HAND_COLLISION_FILE = Path(__file__).with_name("hand_collision.json")
+_FIT_VERSION = 1  # bump when app/sim/_collision.py fits differently
+
+
+def hand_fit_key() -> str:
+    """sha256 of what the hand's fit reads: the URDF, every file it names, the box links, the fit's
+    version."""
+    root = icub_share_dir()
+    urdf = (root / "robots" / "left_hand_mk3" / "model.urdf").read_bytes()
+    h = hashlib.sha256(f"fit {_FIT_VERSION}; boxes {sorted(_BOX_LINKS)}\n".encode())
+    h.update(urdf)
+    for rel in sorted(set(re.findall(rb'package://iCub/([^"]+)', urdf))):
+        h.update(rel)
+        h.update((root / rel.decode()).read_bytes())
+    return h.hexdigest()
+
+
+def _stored_fit(key: str) -> dict[str, Primitive] | None:
+    try:
+        stored = json.loads(HAND_COLLISION_FILE.read_text(encoding="utf-8"))
+        if stored.get("key") != key:
+            return None
+        return {
+            link: Primitive(p["kind"], np.array(p["pos"]), np.array(p["quat"]), np.array(p["size"]))
+            for link, p in stored["primitives"].items()
+        }
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def write_hand_fit(path: Path = HAND_COLLISION_FILE) -> dict[str, Primitive]:
+    """Fit the hand now and write the fit with its key to ``path`` (floats as JSON keeps them: exact)."""
+    fit = fit_hand_collision()
+    rows = {
+        link: {"kind": p.kind, "pos": p.pos.tolist(), "quat": p.quat.tolist(), "size": p.size.tolist()}
+        for link, p in fit.items()
+    }
+    text = json.dumps({"key": hand_fit_key(), "primitives": rows}, indent=1)
+    path.write_text(text + "\n", encoding="utf-8")
+    return fit
+
+
 @lru_cache(maxsize=1)
 def hand_collision_primitives() -> dict[str, Primitive]:
+    """One collision primitive per link of the left iCub hand (:func:`fit_hand_collision`): the
+    committed fit (``HAND_COLLISION_FILE``) when its key matches the installed files, else fitted now."""
+    return _stored_fit(hand_fit_key()) or fit_hand_collision()
+
+
+def fit_hand_collision() -> dict[str, Primitive]:
     """One collision primitive per link of the left iCub hand, fitted to the vertices of the link's
     collision mesh in the link's frame (m): link name (without ``l_hand_``) -> primitive.
 
@@ -347,3 +400,7 @@ def build_model(cfg: SceneConfig = SceneConfig(), scene_xml: Path = SCENE_XML) -
         return spec.compile()
     except ValueError as exc:
         raise AssetError(f"{scene_xml} (with the iCub hand): {exc}") from None
+
+
+if __name__ == "__main__":  # python -m app.sim.scene: write the committed hand fit
+    print(f"{HAND_COLLISION_FILE}: {len(write_hand_fit())} primitives")
