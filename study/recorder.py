@@ -21,7 +21,8 @@ one whose writer died, keeping every message of every complete chunk. Both read 
 back once and inflate chunks within a :class:`~study.mcapchunks.ChunkLimit` (a crafted chunk that
 would inflate to GBs is refused at once, naming its byte offset); an empty file (the writer was
 killed before its first write) is said to be one. :func:`embed_answers` adds a round's answers to
-its finished file, atomically (rewritten beside it, then renamed over it).
+its finished file, atomically (its data section copied beside it with one chunk more, then renamed
+over it).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ import json
 import math
 import os
 import platform
+import struct
+import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
@@ -39,10 +42,13 @@ from typing import IO, Any
 
 import msgspec
 import numpy as np
+import zstandard
 from mcap import records as mcap_records
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from study import messages
 from study.configfile import field_problem
@@ -535,15 +541,162 @@ def _answers_messages(f: IO[bytes], summary: Any, limit: ChunkLimit) -> list[Any
     return out
 
 
+_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
+_DATA_END_LEN = 1 + 8 + 4  # opcode, length, data_section_crc
+
+
+def _append_answers(
+    f: IO[bytes], out: IO[bytes], summary: Any, data: bytes, log_ns: int, channel_id: int
+) -> int:
+    """Write to ``out`` the complete file ``f`` (no ``/answers`` message yet, its channel registered)
+    with ``data`` on that channel at ``log_ns``: the data section is copied byte for byte (its chunks and
+    their offsets stay as they are), then one chunk with the answers and its message index, and a new
+    summary (the old one's records, the statistics counting the message, one more chunk index), as
+    mcap's Writer lays them out. Returns the file's message count. Nothing is decoded or re-encoded."""
+    size = os.fstat(f.fileno()).st_size
+    f.seek(size - _FOOTER_LEN - len(MCAP0_MAGIC))
+    footer = f.read(_FOOTER_LEN)
+    opcode, length, summary_start = struct.unpack_from("<BQQ", footer)
+    if opcode != Opcode.FOOTER or length != _FOOTER_LEN - 9 or summary_start < _DATA_END_LEN:
+        raise RecorderError("the footer is not where a complete file has it")
+    data_end = summary_start - _DATA_END_LEN
+    f.seek(data_end)
+    opcode, length, data_crc = struct.unpack("<BQI", f.read(_DATA_END_LEN))
+    if opcode != Opcode.DATA_END or length != 4:
+        raise RecorderError(f"no data-end record before the summary (byte {data_end})")
+    f.seek(0)
+    left, crc = data_end, 0
+    while left > 0:
+        block = f.read(min(left, 1 << 20))
+        if not block:
+            raise RecorderError("the file ended inside its data section")
+        out.write(block)
+        crc = zlib.crc32(block, crc)
+        left -= len(block)
+    if data_crc and crc != data_crc:
+        raise RecorderError("its data section does not match its CRC")
+
+    def record(r: Any) -> bytes:
+        b = RecordBuilder()
+        r.write(b)
+        return b.end()
+
+    plain = record(mcap_records.Message(channel_id, log_ns, data, log_ns, 1))
+    packed = zstandard.compress(plain)
+    chunk = record(mcap_records.Chunk("zstd", packed, log_ns, log_ns, zlib.crc32(plain), len(plain)))
+    index = record(mcap_records.MessageIndex(channel_id, [(log_ns, 0)]))  # the message at the chunk's start
+    out.write(chunk)
+    out.write(index)
+    tail = chunk + index
+    out.write(record(mcap_records.DataEnd(zlib.crc32(tail, crc) if data_crc else 0)))
+    st = summary.statistics
+    counts = dict(st.channel_message_counts)
+    counts[channel_id] = counts.get(channel_id, 0) + 1
+    stats = mcap_records.Statistics(
+        attachment_count=st.attachment_count, channel_count=st.channel_count,
+        channel_message_counts=counts, chunk_count=st.chunk_count + 1, message_count=st.message_count + 1,
+        message_end_time=max(st.message_end_time, log_ns),
+        message_start_time=min(st.message_start_time, log_ns),
+        metadata_count=st.metadata_count, schema_count=st.schema_count,
+    )  # fmt: skip
+    new_index = mcap_records.ChunkIndex(
+        chunk_length=len(chunk), chunk_start_offset=data_end, compression="zstd", compressed_size=len(packed),
+        message_end_time=log_ns, message_index_length=len(index),
+        message_index_offsets={channel_id: data_end + len(chunk)}, message_start_time=log_ns,
+        uncompressed_size=len(plain),
+    )  # fmt: skip
+    start = data_end + len(tail) + _DATA_END_LEN
+    groups: list[tuple[int, list[Any]]] = [
+        (Opcode.SCHEMA, [summary.schemas[k] for k in sorted(summary.schemas)]),
+        (Opcode.CHANNEL, [summary.channels[k] for k in sorted(summary.channels)]),
+        (Opcode.STATISTICS, [stats]),
+        (Opcode.CHUNK_INDEX, [*summary.chunk_indexes, new_index]),
+        (Opcode.ATTACHMENT_INDEX, list(summary.attachment_indexes)),
+        (Opcode.METADATA_INDEX, list(summary.metadata_indexes)),
+    ]
+    body, offsets = b"", b""
+    for op, records in groups:
+        group = b"".join(record(r) for r in records)
+        offsets += record(mcap_records.SummaryOffset(op, start + len(body), len(group)))
+        body += group
+    section = body + offsets
+    offsets_start = start + len(body)
+    summary_crc = zlib.crc32(
+        struct.pack("<BQQQ", Opcode.FOOTER, 20, start, offsets_start), zlib.crc32(section)
+    )
+    out.write(section)
+    out.write(record(mcap_records.Footer(start, offsets_start, summary_crc)))
+    out.write(MCAP0_MAGIC)
+    return stats.message_count
+
+
+def _rewrite_with_answers(
+    f: IO[bytes], tmp: Path, header: Any, summary: Any, data: bytes, last_ns: int, limit: ChunkLimit
+) -> int:
+    """Write ``tmp``: every schema, channel and message of ``f`` but its ``/answers``, chunk by chunk as
+    the recorder closed them, then ``data`` on ``/answers`` at ``last_ns`` in a chunk of its own (a file
+    that held other answers, or one from before the channel existed). Returns the messages copied."""
+    with open(tmp, "wb") as out:
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile=header.profile, library=header.library)
+        schema_ids = {
+            sid: writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+            for sid, s in sorted(summary.schemas.items())
+        }
+        channel_ids = {}
+        answers_channel = None
+        for cid, c in sorted(summary.channels.items()):
+            channel_ids[cid] = writer.register_channel(
+                topic=c.topic,
+                message_encoding=c.message_encoding,
+                schema_id=schema_ids.get(c.schema_id, 0),
+                metadata=dict(c.metadata),
+            )
+            if c.topic == "/answers":
+                answers_channel = channel_ids[cid]
+        if answers_channel is None:  # a file from before the channel existed: add it
+            sid = writer.register_schema(
+                name=CHANNELS["/answers"]["title"],
+                encoding=SCHEMA_ENCODING,
+                data=encode_json(CHANNELS["/answers"]),
+            )
+            answers_channel = writer.register_channel(
+                topic="/answers", message_encoding=MESSAGE_ENCODING, schema_id=sid
+            )
+        n = 0
+        f.seek(0)
+        # the recorder's chunks (one second of log time each) are kept: a chunk closes where one did
+        for _s, channel, m in _stream_messages(f, limit, chunk_end=writer.flush):
+            if channel.topic == "/answers":
+                continue
+            writer.add_message(
+                channel_id=channel_ids[channel.id],
+                log_time=m.log_time,
+                data=m.data,
+                publish_time=m.publish_time,
+                sequence=m.sequence,
+            )
+            n += 1
+        writer.add_message(
+            channel_id=answers_channel, log_time=last_ns, data=data, publish_time=last_ns, sequence=1
+        )
+        writer.finish()
+        out.flush()
+        os.fsync(out.fileno())
+        return n
+
+
 def embed_answers(
     path: str | Path, answers: messages.Answers, limit: ChunkLimit = DEFAULT_LIMIT
 ) -> EmbedReport:
     """Put ``answers`` on the ``/answers`` channel of the finished round file ``path``, atomically.
 
-    The file is rewritten beside itself (``.<name>.answers.tmp``: every schema, channel and message
-    copied, chunk by chunk as the recorder closed them, then the answers at the round's last log
-    time, in a chunk of their own), fsynced and renamed over the original, and
-    the folder fsynced: a crash at any moment leaves either the old file or the new one, whole. A
+    The file is rewritten beside itself (``.<name>.answers.tmp``) as it was, then the answers at the
+    round's last log time in a chunk of their own: the first answers append (:func:`_append_answers`:
+    the data section copied byte for byte, 4 ms for a 30 s round against 73 ms re-encoding its 6,700
+    messages), other answers replace earlier ones (every message but those copied, chunk by chunk as
+    the recorder closed them); the copy is fsynced and renamed over the original, and the folder
+    fsynced: a crash at any moment leaves either the old file or the new one, whole. A
     file that already holds exactly these answers is left alone (idempotent); earlier ``/answers``
     messages are replaced (answers.jsonl, the source of truth, gave these). Only complete files (with
     their summary) are taken: RecorderError otherwise, before anything is written. Every chunk read is
@@ -568,53 +721,14 @@ def embed_answers(
             if old == [wanted]:
                 tmp.unlink(missing_ok=True)  # a copy a crash left behind
                 return EmbedReport(path, False, last_ns / NS_PER_S, stats.message_count)
-            with open(tmp, "wb") as out:
-                writer = Writer(out, compression=CompressionType.ZSTD)
-                writer.start(profile=header.profile, library=header.library)
-                schema_ids = {
-                    sid: writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-                    for sid, s in sorted(summary.schemas.items())
-                }
-                channel_ids = {}
-                answers_channel = None
-                for cid, c in sorted(summary.channels.items()):
-                    channel_ids[cid] = writer.register_channel(
-                        topic=c.topic,
-                        message_encoding=c.message_encoding,
-                        schema_id=schema_ids.get(c.schema_id, 0),
-                        metadata=dict(c.metadata),
-                    )
-                    if c.topic == "/answers":
-                        answers_channel = channel_ids[cid]
-                if answers_channel is None:  # a file from before the channel existed: add it
-                    sid = writer.register_schema(
-                        name=CHANNELS["/answers"]["title"],
-                        encoding=SCHEMA_ENCODING,
-                        data=encode_json(CHANNELS["/answers"]),
-                    )
-                    answers_channel = writer.register_channel(
-                        topic="/answers", message_encoding=MESSAGE_ENCODING, schema_id=sid
-                    )
-                n = 0
-                f.seek(0)
-                # the recorder's chunks (one second of log time each) are kept: a chunk closes where one did
-                for _s, channel, m in _stream_messages(f, limit, chunk_end=writer.flush):
-                    if channel.topic == "/answers":
-                        continue
-                    writer.add_message(
-                        channel_id=channel_ids[channel.id],
-                        log_time=m.log_time,
-                        data=m.data,
-                        publish_time=m.publish_time,
-                        sequence=m.sequence,
-                    )
-                    n += 1
-                writer.add_message(
-                    channel_id=answers_channel, log_time=last_ns, data=data, publish_time=last_ns, sequence=1
-                )
-                writer.finish()
-                out.flush()
-                os.fsync(out.fileno())
+            cid = next((c.id for c in summary.channels.values() if c.topic == "/answers"), None)
+            if not old and cid is not None:  # the usual case: copy the file and add one chunk
+                with open(tmp, "wb") as out:
+                    n = _append_answers(f, out, summary, data, last_ns, cid) - 1
+                    out.flush()
+                    os.fsync(out.fileno())
+            else:
+                n = _rewrite_with_answers(f, tmp, header, summary, data, last_ns, limit)
         except RecorderError as exc:
             tmp.unlink(missing_ok=True)
             raise RecorderError(f"{path.name}: {exc}") from None

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
 
 from study import messages
 from study.config import DEFAULT_STUDY
@@ -89,6 +90,38 @@ def test_answers_are_copied_into_the_round_file_and_nothing_else_changes(tmp_pat
     stat = path.stat()
     rep = embed_answers(path, messages.Answers(**logged))
     assert not rep.written and path.stat().st_mtime_ns == stat.st_mtime_ns
+
+
+def test_the_answers_are_appended_and_new_answers_replace_them(tmp_path: Path) -> None:
+    """The first answers: the file's data section is kept byte for byte and one chunk is added (no
+    message is decoded or re-encoded); other answers later (a repair): the file is rewritten with only
+    those. Each file reads back whole through mcap's own readers, every CRC checked."""
+    path = tmp_path / "round-0.mcap"
+    _record(path, 0)
+    old = path.read_bytes()
+    before = _topics(path)
+    first = messages.Answers(questionnaire="handover", answers=ANSWERS, round_index=0, attempt=1)
+    assert embed_answers(path, first).written
+    new = path.read_bytes()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    added = max(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    at = added.chunk_start_offset
+    assert old[at] == 0x0F  # where the old file's data section ended (its DataEnd record) ...
+    assert new[:at] == old[:at]  # ... everything before it is kept byte for byte, every chunk where it was
+    assert set(added.message_index_offsets) == {
+        c.id for c in summary.channels.values() if c.topic == "/answers"
+    }
+    second = messages.Answers(questionnaire="handover", answers={"S1": 1, "S2": 2, "S3": 3}, round_index=0)
+    assert embed_answers(path, second).written
+    after = _topics(path)
+    assert {k: v for k, v in after.items() if k != "/answers"} == before
+    ((_t, data),) = after["/answers"]
+    assert json.loads(data)["answers"] == second.answers
+    with open(path, "rb") as f:
+        kinds = [type(r).__name__ for r in StreamReader(f, validate_crcs=True).records]
+    assert kinds[0] == "Header" and kinds[-1] == "Footer" and "DataEnd" in kinds
 
 
 def test_a_crash_between_the_answer_and_its_copy_is_repaired_on_open(tmp_path: Path) -> None:
