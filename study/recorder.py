@@ -165,7 +165,8 @@ class RoundRecorder:
         self.path = Path(path)
         self._interval_ns = round(flush_interval_s * NS_PER_S)
         self._file: IO[bytes] | None = open(self.path, "xb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        # the data section's CRC lets embed_answers copy it without decoding it (and still catch damage)
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile="", library=f"zerog-handover/{versions()['zerog_handover']}")
         self._channels: dict[str, int] = {}
         for topic, schema in channels.items():
@@ -243,7 +244,8 @@ class RoundRecorder:
         self, t_s: float, parent: str, children: Sequence[str], p_xyz: np.ndarray, q_wxyz: np.ndarray
     ) -> None:
         """:meth:`log_transforms` for frames of one ``parent``: positions (N, 3) m and wxyz orientations
-        (N, 4) of ``children`` (N names) in it, as arrays (rounded in one numpy call each)."""
+        (N, 4) of ``children`` (N names) in it, as arrays (rounded in one numpy call each: on an exact
+        decimal tie numpy's rounding may take the other neighbour than Python's ``round``)."""
         p, q = np.asarray(p_xyz, float), np.asarray(q_wxyz, float)
         n = len(children)
         if p.shape != (n, 3) or q.shape != (n, 4):
@@ -541,6 +543,10 @@ def _answers_messages(f: IO[bytes], summary: Any, limit: ChunkLimit) -> list[Any
     return out
 
 
+class _NoDataCrc(Exception):
+    """The file has no data-section CRC (recorded before it had one): only a full rewrite checks it."""
+
+
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
 _DATA_END_LEN = 1 + 8 + 4  # opcode, length, data_section_crc
 
@@ -552,18 +558,27 @@ def _append_answers(
     with ``data`` on that channel at ``log_ns``: the data section is copied byte for byte (its chunks and
     their offsets stay as they are), then one chunk with the answers and its message index, and a new
     summary (the old one's records, the statistics counting the message, one more chunk index), as
-    mcap's Writer lays them out. Returns the file's message count. Nothing is decoded or re-encoded."""
+    mcap's Writer lays them out. Nothing is decoded or re-encoded; the copy is checked against the
+    file's data-section CRC and its summary against the footer's (RecorderError on a mismatch;
+    ``_NoDataCrc`` for a file without one). Returns the file's message count."""
     size = os.fstat(f.fileno()).st_size
-    f.seek(size - _FOOTER_LEN - len(MCAP0_MAGIC))
+    footer_at = size - _FOOTER_LEN - len(MCAP0_MAGIC)
+    f.seek(footer_at)
     footer = f.read(_FOOTER_LEN)
-    opcode, length, summary_start = struct.unpack_from("<BQQ", footer)
-    if opcode != Opcode.FOOTER or length != _FOOTER_LEN - 9 or summary_start < _DATA_END_LEN:
+    opcode, length, summary_start, offsets_at, old_summary_crc = struct.unpack("<BQQQI", footer)
+    if opcode != Opcode.FOOTER or length != _FOOTER_LEN - 9 or not _DATA_END_LEN <= summary_start < footer_at:
         raise RecorderError("the footer is not where a complete file has it")
+    f.seek(summary_start)
+    old_summary = f.read(footer_at - summary_start)
+    if old_summary_crc and old_summary_crc != zlib.crc32(footer[: _FOOTER_LEN - 4], zlib.crc32(old_summary)):
+        raise RecorderError("its summary does not match its CRC")
     data_end = summary_start - _DATA_END_LEN
     f.seek(data_end)
     opcode, length, data_crc = struct.unpack("<BQI", f.read(_DATA_END_LEN))
     if opcode != Opcode.DATA_END or length != 4:
         raise RecorderError(f"no data-end record before the summary (byte {data_end})")
+    if not data_crc:
+        raise _NoDataCrc
     f.seek(0)
     left, crc = data_end, 0
     while left > 0:
@@ -573,7 +588,7 @@ def _append_answers(
         out.write(block)
         crc = zlib.crc32(block, crc)
         left -= len(block)
-    if data_crc and crc != data_crc:
+    if crc != data_crc:
         raise RecorderError("its data section does not match its CRC")
 
     def record(r: Any) -> bytes:
@@ -588,7 +603,7 @@ def _append_answers(
     out.write(chunk)
     out.write(index)
     tail = chunk + index
-    out.write(record(mcap_records.DataEnd(zlib.crc32(tail, crc) if data_crc else 0)))
+    out.write(record(mcap_records.DataEnd(zlib.crc32(tail, crc))))
     st = summary.statistics
     counts = dict(st.channel_message_counts)
     counts[channel_id] = counts.get(channel_id, 0) + 1
@@ -722,12 +737,16 @@ def embed_answers(
                 tmp.unlink(missing_ok=True)  # a copy a crash left behind
                 return EmbedReport(path, False, last_ns / NS_PER_S, stats.message_count)
             cid = next((c.id for c in summary.channels.values() if c.topic == "/answers"), None)
-            if not old and cid is not None:  # the usual case: copy the file and add one chunk
-                with open(tmp, "wb") as out:
-                    n = _append_answers(f, out, summary, data, last_ns, cid) - 1
-                    out.flush()
-                    os.fsync(out.fileno())
-            else:
+            n = -1
+            if not old and cid is not None:  # the usual case: copy the file (CRC-checked), add one chunk
+                try:
+                    with open(tmp, "wb") as out:
+                        n = _append_answers(f, out, summary, data, last_ns, cid) - 1
+                        out.flush()
+                        os.fsync(out.fileno())
+                except _NoDataCrc:
+                    n = -1
+            if n < 0:
                 n = _rewrite_with_answers(f, tmp, header, summary, data, last_ns, limit)
         except RecorderError as exc:
             tmp.unlink(missing_ok=True)

@@ -158,8 +158,9 @@ def test_the_committed_hand_fit_is_the_fit_of_the_installed_hand(tmp_path: Path)
         s = stored[link]
         assert s.kind == p.kind, link
         for a, b in ((s.pos, p.pos), (s.quat, p.quat), (s.size, p.size)):
-            assert np.array_equal(a, b), link  # exact: JSON keeps every double
-    assert scene._stored_fit("0" * 64) is None
+            # JSON keeps every double; the tolerance is for another SciPy's optimizer (1 nm)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-9, err_msg=link)
+    assert scene._stored_fit("0" * 64) is None and scene._stored_fit("") is None
 
 
 def test_contacts_are_explicit_pairs_with_the_bar_only() -> None:

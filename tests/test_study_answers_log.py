@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from pathlib import Path
 
 import pytest
@@ -16,7 +17,7 @@ from mcap.stream_reader import StreamReader
 from study import messages
 from study.config import DEFAULT_STUDY
 from study.overview import study_overview
-from study.recorder import RoundRecorder, embed_answers, read_round
+from study.recorder import RecorderError, RoundRecorder, embed_answers, read_round
 from study.store import StudyStore
 
 ANSWERS = {"S1": 7, "S2": 8, "S3": 6}
@@ -122,6 +123,35 @@ def test_the_answers_are_appended_and_new_answers_replace_them(tmp_path: Path) -
     with open(path, "rb") as f:
         kinds = [type(r).__name__ for r in StreamReader(f, validate_crcs=True).records]
     assert kinds[0] == "Header" and kinds[-1] == "Footer" and "DataEnd" in kinds
+
+
+def test_a_damaged_chunk_stops_the_append_and_a_file_without_a_data_crc_is_rewritten(tmp_path: Path) -> None:
+    """Appending copies chunks without inflating them: the data-section CRC the recorder writes still
+    catches a damaged byte (one line naming the file; the file is left as it was). A file without that
+    CRC (recorded before it had one) takes the full rewrite, which checks every chunk's CRC."""
+    path = tmp_path / "round-0.mcap"
+    _record(path, 0)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    data = bytearray(path.read_bytes())
+    first = min(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    at = first.chunk_start_offset + first.chunk_length - 3  # inside the chunk's compressed records
+    damaged = bytes(data[:at]) + bytes([data[at] ^ 0xFF]) + bytes(data[at + 1 :])
+    path.write_bytes(damaged)
+    answers = messages.Answers(questionnaire="handover", answers=ANSWERS, round_index=0, attempt=1)
+    with pytest.raises(RecorderError, match=r"round-0\.mcap: its data section does not match its CRC"):
+        embed_answers(path, answers)
+    assert path.read_bytes() == damaged and not list(tmp_path.glob(".*.tmp"))
+    # the same file undamaged, its DataEnd's CRC zeroed (as files recorded without one have it)
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - 8 - 29 + 9)  # the footer's first field
+    data_end = summary_start - 13  # the DataEnd record: opcode, length 4, CRC
+    assert data[data_end : data_end + 9] == bytes([0x0F, 4, 0, 0, 0, 0, 0, 0, 0])
+    plain = bytes(data[: data_end + 9]) + b"\0\0\0\0" + bytes(data[data_end + 13 :])
+    path.write_bytes(plain)
+    assert embed_answers(path, answers).written
+    ((_t, got),) = _topics(path)["/answers"]
+    assert json.loads(got)["answers"] == ANSWERS
 
 
 def test_a_crash_between_the_answer_and_its_copy_is_repaired_on_open(tmp_path: Path) -> None:

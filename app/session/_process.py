@@ -87,7 +87,8 @@ def next_due(due: float, now: float, period: float) -> float:
     """When the snapshot after the one sent at ``now`` (s) is due, the last one having been due at
     ``due``: a period after ``due``, so that the rate holds on average (on a 10 ms control grid 60 Hz is
     2, 2, 1 ticks apart; "at least a period after the last" would give 50 Hz), but never more than a
-    period from ``now`` (a change sent early) and never in the past (after a stall: no burst)."""
+    period from ``now`` (a change sent early), and after a stall of more than a period a period from
+    ``now`` (no burst; a shorter one may send one frame early)."""
     nxt = due + period
     return now + period if nxt <= now - period else min(nxt, now + period)
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from app import paths
 from app.hand.frame import ICUB_JOINTS
-from app.sim import palette
+from app.sim import _collision, palette
 from app.sim._collision import Kind, Primitive, fit_box, fit_capsule
 
 ASSETS_DIR = paths.ASSETS_DIR
@@ -171,29 +171,33 @@ def _quat_mat(q: np.ndarray) -> np.ndarray:
 
 
 #: The fit of the installed icub-models hand, committed (``python -m app.sim.scene`` writes it): a
-#: process then reads 14 primitives instead of fitting them (~0.15 s, and ~0.15 s importing SciPy's
-#: optimizer); used only while its key matches the files the fit reads (``hand_fit_key``).
+#: process then reads 12 primitives instead of fitting them (~0.17 s of its first World); used only
+#: while its key matches what the fit depends on (``hand_fit_key``).
 HAND_COLLISION_FILE = Path(__file__).with_name("hand_collision.json")
-_FIT_VERSION = 1  # bump when app/sim/_collision.py fits differently
 
 
 def hand_fit_key() -> str:
-    """sha256 of what the hand's fit reads: the URDF, every file it names, the box links, the fit's
-    version."""
-    root = icub_share_dir()
-    urdf = (root / "robots" / "left_hand_mk3" / "model.urdf").read_bytes()
-    h = hashlib.sha256(f"fit {_FIT_VERSION}; boxes {sorted(_BOX_LINKS)}\n".encode())
-    h.update(urdf)
-    for rel in sorted(set(re.findall(rb'package://iCub/([^"]+)', urdf))):
-        h.update(rel)
-        h.update((root / rel.decode()).read_bytes())
+    """sha256 of what the hand's fit depends on: the URDF and every file it names, the fitting code
+    (app/sim/_collision.py), the box links and MuJoCo's version (it compiles the meshes); "" when a
+    file cannot be read (the fit then runs, and names the file)."""
+    try:
+        root = icub_share_dir()
+        urdf = (root / "robots" / "left_hand_mk3" / "model.urdf").read_bytes()
+        h = hashlib.sha256(f"mujoco {mujoco.__version__}; boxes {sorted(_BOX_LINKS)}\n".encode())
+        h.update(Path(_collision.__file__).read_bytes())
+        h.update(urdf)
+        for rel in sorted(set(re.findall(rb'package://iCub/([^"]+)', urdf))):
+            h.update(rel)
+            h.update((root / rel.decode()).read_bytes())
+    except (OSError, AssetError):
+        return ""
     return h.hexdigest()
 
 
 def _stored_fit(key: str) -> dict[str, Primitive] | None:
     try:
         stored = json.loads(HAND_COLLISION_FILE.read_text(encoding="utf-8"))
-        if stored.get("key") != key:
+        if not key or stored.get("key") != key:
             return None
         return {
             link: Primitive(p["kind"], np.array(p["pos"]), np.array(p["quat"]), np.array(p["size"]))

@@ -44,9 +44,10 @@ __all__ = ["SceneWorker", "WebApp", "serve"]
 
 class SceneWorker:
     """One thread per server: calls ``update(now)`` at ``rate_hz`` inside ``server.atomic()``, and
-    also soon after each :meth:`kick` (a session process published a frame), at most every half
-    period: frames that arrive on their own clock are pushed as they come instead of being sampled
-    (two 60 Hz clocks beat: a fixed-rate worker shows ~5 of every 6 frames).
+    also soon after each :meth:`kick` (a session process published a frame), half a period after the
+    last refresh ended at the soonest: frames that arrive on their own clock are pushed as they come
+    instead of being sampled (two 60 Hz clocks beat: a fixed-rate worker shows ~5 of every 6 frames).
+    After a kick's refresh the clock waits two periods (kicks every 10-20 ms then keep it silent).
 
     ``frame_s`` keeps the duration (s) of the latest frames, for the benchmark and the dashboard.
     """
@@ -79,15 +80,15 @@ class SceneWorker:
         """Something new to show: refresh now, or ``min_gap_s`` after the last refresh (any thread)."""
         self._kicked.set()
 
-    def _wait(self, t0: float, next_t: float) -> bool:
+    def _wait(self, done: float, next_t: float) -> bool:
         """Until ``next_t`` (the clock; False) or a kick (True), but never sooner than ``min_gap_s``
-        after ``t0``."""
+        after the last refresh ended (``done``: a slow refresh still leaves the others their time)."""
         while not self._stop.is_set():
             now = time.perf_counter()
             if now >= next_t:
                 return False
             if self._kicked.is_set():
-                gap = t0 + self.min_gap_s - now
+                gap = done + self.min_gap_s - now
                 if gap <= 0:
                     return True
                 self._stop.wait(min(gap, next_t - now))
@@ -107,13 +108,16 @@ class SceneWorker:
             except Exception as exc:  # noqa: BLE001 - the worker must outlive any one bad frame
                 if len(self.errors) < 100:
                     self.errors.append(f"{type(exc).__name__}: {exc}")
-            self.frame_s[self.frames % len(self.frame_s)] = time.perf_counter() - t0
+            done = time.perf_counter()
+            self.frame_s[self.frames % len(self.frame_s)] = done - t0
             self.frames += 1
             next_t += self.period_s
-            if next_t <= time.perf_counter():
-                next_t = time.perf_counter()  # never try to catch up on missed frames
-            elif self._wait(t0, next_t):
-                next_t = time.perf_counter()  # a kick's refresh: the clock's next one a period later
+            if next_t <= done:
+                next_t = done  # never try to catch up on missed frames
+            elif self._wait(done, next_t):
+                # a kick's refresh: while frames keep coming the clock stays out of their way (its
+                # refresh between two of them would hold the next one back by the gap)
+                next_t = time.perf_counter() + self.period_s
 
 
 @dataclass
