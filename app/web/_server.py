@@ -45,7 +45,8 @@ __all__ = ["SceneWorker", "WebApp", "serve"]
 class SceneWorker:
     """One thread per server: calls ``update(now)`` at ``rate_hz`` inside ``server.atomic()``, and
     also soon after each :meth:`kick` (a session process published a frame), half a period after the
-    last refresh ended at the soonest: frames that arrive on their own clock are pushed as they come
+    last refresh began at the soonest (and 1.5 times its duration: a slow refresh leaves the other
+    threads a third of the time): frames that arrive on their own clock are pushed as they come
     instead of being sampled (two 60 Hz clocks beat: a fixed-rate worker shows ~5 of every 6 frames).
     After a kick's refresh the clock waits two periods (kicks every 10-20 ms then keep it silent).
 
@@ -80,15 +81,14 @@ class SceneWorker:
         """Something new to show: refresh now, or ``min_gap_s`` after the last refresh (any thread)."""
         self._kicked.set()
 
-    def _wait(self, done: float, next_t: float) -> bool:
-        """Until ``next_t`` (the clock; False) or a kick (True), but never sooner than ``min_gap_s``
-        after the last refresh ended (``done``: a slow refresh still leaves the others their time)."""
+    def _wait(self, earliest: float, next_t: float) -> bool:
+        """Until ``next_t`` (the clock; False) or a kick (True), but never before ``earliest``."""
         while not self._stop.is_set():
             now = time.perf_counter()
             if now >= next_t:
                 return False
             if self._kicked.is_set():
-                gap = done + self.min_gap_s - now
+                gap = earliest - now
                 if gap <= 0:
                     return True
                 self._stop.wait(min(gap, next_t - now))
@@ -112,11 +112,14 @@ class SceneWorker:
             self.frame_s[self.frames % len(self.frame_s)] = done - t0
             self.frames += 1
             next_t += self.period_s
+            # a kick's refresh comes half a period after this one began at the soonest, and after a
+            # slow one (the GIL is shared with the relays and viser's loop) half its time again
+            earliest = t0 + max(self.min_gap_s, 1.5 * (done - t0))
             if next_t <= done:
                 next_t = done  # never try to catch up on missed frames
-            elif self._wait(done, next_t):
-                # a kick's refresh: while frames keep coming the clock stays out of their way (its
-                # refresh between two of them would hold the next one back by the gap)
+            elif self._wait(earliest, next_t):
+                # while frames keep coming the clock stays out of their way (its refresh between two
+                # of them would hold the next one back by the gap)
                 next_t = time.perf_counter() + self.period_s
 
 
