@@ -78,7 +78,7 @@ class SceneWorker:
         self._thread.join(2.0)
 
     def kick(self) -> None:
-        """Something new to show: refresh now, or ``min_gap_s`` after the last refresh (any thread)."""
+        """Something new to show: refresh as soon as the gap after the last refresh allows (any thread)."""
         self._kicked.set()
 
     def _wait(self, earliest: float, next_t: float) -> bool:

@@ -305,8 +305,8 @@ class WebSession:
             self._on_event(self, ev)
 
     def _sample(self, snap: RunSnapshot) -> None:
-        """Plot samples from the run's snapshots (in the run's thread, or the relay's; cheap); a
-        session process's frame is then announced (``on_frame``)."""
+        """Announce a session process's new frame (``on_frame``), then take plot samples from the
+        run's snapshots (in the run's thread, or the relay's; cheap)."""
         if self._on_frame is not None:
             self._on_frame()
         key = (snap.phase, snap.round_index, snap.attempt)
